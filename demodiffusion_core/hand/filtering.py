@@ -1,0 +1,176 @@
+"""Temporal filtering of keypoints and handling of gaps (invalid keypoints).
+
+- `reject_outliers` marks keypoints that jump away from their running median as
+  invalid (the real release demo has single-frame triangulation glitches of 6-8 cm).
+- `fill_gaps` interpolates short runs of invalid keypoints linearly and reports every
+  run; long runs stay invalid. Nothing is ever filled with zeros.
+- `ema` is the authors' exponential moving average (alpha 0.1), kept for fidelity. It
+  delays the trajectory by about (1 - alpha) / alpha frames.
+- `zero_phase` is the default: a 2nd-order Butterworth low-pass run forward and
+  backward (scipy `sosfiltfilt`), which removes jitter without delay.
+
+Filters run separately on every contiguous valid stretch of every keypoint.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy import signal
+
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.types import HandTrajectory
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A run of invalid frames of one keypoint: frames [start, stop)."""
+
+    keypoint: int
+    start: int
+    stop: int
+    filled: bool
+
+    @property
+    def length(self) -> int:
+        return self.stop - self.start
+
+
+@dataclass(frozen=True)
+class GapReport:
+    """Every gap found, and which were interpolated."""
+
+    gaps: tuple[Gap, ...]
+
+    @property
+    def filled(self) -> tuple[Gap, ...]:
+        return tuple(g for g in self.gaps if g.filled)
+
+    @property
+    def unfilled(self) -> tuple[Gap, ...]:
+        return tuple(g for g in self.gaps if not g.filled)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of the runs of True in a 1-D bool array."""
+    padded = np.concatenate([[False], mask, [False]])
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def fill_gaps(traj: HandTrajectory, max_gap_frames: int) -> tuple[HandTrajectory, GapReport]:
+    """Linearly interpolate interior gaps of at most `max_gap_frames` frames.
+
+    Gaps at the start or end of the trajectory, and longer gaps, are reported and
+    left invalid. Filled entries become valid with confidence 0.
+
+    Returns:
+        The new trajectory and the report of all gaps.
+    """
+    if max_gap_frames < 0:
+        raise ValidationError(f"max_gap_frames: {max_gap_frames}, expected >= 0")
+    kp = traj.keypoints.copy()
+    valid = traj.valid.copy()
+    conf = traj.confidence.copy()
+    t = np.arange(traj.num_frames)
+    gaps: list[Gap] = []
+    for j in range(kp.shape[1]):
+        for start, stop in _runs(~traj.valid[:, j]):
+            interior = start > 0 and stop < traj.num_frames
+            fill = interior and stop - start <= max_gap_frames
+            gaps.append(Gap(j, start, stop, fill))
+            if fill:
+                for c in range(3):
+                    kp[start:stop, j, c] = np.interp(t[start:stop], [start - 1, stop], kp[[start - 1, stop], j, c])
+                valid[start:stop, j] = True
+                conf[start:stop, j] = 0.0
+    return traj.replace(keypoints=kp, valid=valid, confidence=conf), GapReport(tuple(gaps))
+
+
+def reject_outliers(
+    traj: HandTrajectory, threshold_m: float, window: int = 9
+) -> tuple[HandTrajectory, np.ndarray]:
+    """Mark keypoints farther than `threshold_m` from their running median invalid.
+
+    Args:
+        traj: the trajectory.
+        threshold_m: distance in metres from the median over `window` frames (centred)
+            beyond which a keypoint is an outlier; 0 disables the check.
+        window: odd number of frames of the running median.
+
+    Returns:
+        The trajectory with outliers invalid, and the (T, 21) bool mask of outliers.
+    """
+    if threshold_m < 0 or window < 1 or window % 2 == 0:
+        raise ValidationError(f"outlier threshold {threshold_m} m / window {window}: expected >= 0 and an odd window")
+    outliers = np.zeros_like(traj.valid)
+    if threshold_m == 0 or traj.num_frames < window:
+        return traj, outliers
+    half = window // 2
+    padded = np.pad(traj.keypoints, ((half, half), (0, 0), (0, 0)), mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, window, axis=0)  # (T, 21, 3, window)
+    with warnings.catch_warnings():  # all-NaN windows (long gaps) give NaN, as wanted
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(windows, axis=-1)
+    distance = np.linalg.norm(traj.keypoints - median, axis=-1)
+    outliers = traj.valid & (distance > threshold_m)
+    if not outliers.any():
+        return traj, outliers
+    return traj.replace(valid=traj.valid & ~outliers), outliers
+
+
+def _per_segment(traj: HandTrajectory, fn: Callable[[np.ndarray], np.ndarray]) -> HandTrajectory:
+    """Apply `fn` ((L, 3) -> (L, 3)) to every valid stretch of every keypoint."""
+    out = traj.keypoints.copy()
+    for j in range(out.shape[1]):
+        for start, stop in _runs(traj.valid[:, j]):
+            out[start:stop, j] = fn(out[start:stop, j])
+    return traj.replace(keypoints=out)
+
+
+def ema(traj: HandTrajectory, alpha: float = 0.1) -> HandTrajectory:
+    """The authors' filter: y_0 = x_0, y_t = alpha x_t + (1 - alpha) y_{t-1}."""
+    if not 0 < alpha <= 1:
+        raise ValidationError(f"alpha: {alpha}, expected a number in (0, 1]")
+    b, a = [alpha], [1.0, alpha - 1.0]
+
+    def run(x: np.ndarray) -> np.ndarray:
+        y, _ = signal.lfilter(b, a, x, axis=0, zi=(1.0 - alpha) * x[:1])
+        return y
+
+    return _per_segment(traj, run)
+
+
+def zero_phase(traj: HandTrajectory, cutoff_hz: float = 3.0, order: int = 2) -> HandTrajectory:
+    """Forward-backward Butterworth low-pass: no delay, no phase distortion.
+
+    Stretches shorter than 3 frames are left as they are. A cutoff at or above the
+    Nyquist frequency returns the trajectory unchanged.
+    """
+    nyquist = traj.rate_hz / 2
+    if cutoff_hz <= 0:
+        raise ValidationError(f"cutoff_hz: {cutoff_hz}, expected > 0")
+    if cutoff_hz >= nyquist:
+        return traj
+    sos = signal.butter(order, cutoff_hz / nyquist, output="sos")
+    default_pad = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))
+
+    def run(x: np.ndarray) -> np.ndarray:
+        if len(x) < 3:
+            return x
+        return signal.sosfiltfilt(sos, x, axis=0, padlen=min(default_pad, len(x) - 1))
+
+    return _per_segment(traj, run)
+
+
+def smooth(traj: HandTrajectory, method: str, *, ema_alpha: float = 0.1, cutoff_hz: float = 3.0) -> HandTrajectory:
+    """Dispatch on the filter name: "none", "ema" or "zero-phase"."""
+    if method == "none":
+        return traj
+    if method == "ema":
+        return ema(traj, ema_alpha)
+    if method == "zero-phase":
+        return zero_phase(traj, cutoff_hz)
+    raise ValidationError(f"smoothing: {method!r}, expected none, ema or zero-phase")
