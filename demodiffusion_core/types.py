@@ -155,7 +155,7 @@ class RetargetParams:
     cutoff_hz: float = 3.0
     max_gap_s: float = 0.5
     outlier_threshold: float = 0.03
-    outlier_window: int = 9
+    outlier_window: int = 15
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -90,7 +90,7 @@ def fill_gaps(traj: HandTrajectory, max_gap_frames: int) -> tuple[HandTrajectory
 
 
 def reject_outliers(
-    traj: HandTrajectory, threshold_m: float, window: int = 9
+    traj: HandTrajectory, threshold_m: float, window: int = 15
 ) -> tuple[HandTrajectory, np.ndarray]:
     """Mark keypoints farther than `threshold_m` from their running median invalid.
 
