@@ -70,6 +70,7 @@ class HandTrajectory:
             raise ValidationError(f"keypoints: shape {kp.shape}, expected (T, {NUM_KEYPOINTS}, 3)")
         if len(kp) == 0:
             raise ValidationError("keypoints: 0 frames, expected at least 1")
+        same_length(["keypoints", "valid"], [kp, valid])
         finite = np.isfinite(kp).all(axis=-1)
         if np.any(valid & ~finite):
             t, j = np.argwhere(valid & ~finite)[0]
@@ -170,7 +171,8 @@ class RetargetParams:
             raise ValidationError(f"max_gap_s: {self.max_gap_s!r}, expected a number >= 0")
         if not (np.isfinite(self.outlier_threshold) and self.outlier_threshold >= 0):
             raise ValidationError(f"outlier_threshold: {self.outlier_threshold!r}, expected metres >= 0 (0 disables)")
-        if self.outlier_window < 1 or self.outlier_window % 2 == 0:
+        w = self.outlier_window
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1 or w % 2 == 0:
             raise ValidationError(f"outlier_window: {self.outlier_window!r}, expected an odd number of frames")
         offset = as_array("tool_offset", self.tool_offset, (3,))
         _set(self, "tool_offset", tuple(float(v) for v in offset))

@@ -27,7 +27,7 @@ def plot_robot_demo(
     fig = plt.figure(figsize=(12, 8), dpi=100)
     ax = fig.add_subplot(2, 2, 1, projection="3d")
     wrist = hand.keypoints[:, 0]
-    ax.plot(*wrist.T, color="0.6", lw=1, label="human wrist")
+    ax.plot(*wrist.T, color="0.6", lw=1, label="human wrist (raw keypoints)")
     ax.plot(*r.tcp_poses[:, :3, 3].T, ":", color="C0", lw=2, label="retargeted TCP")
     if r.closed.any():
         ax.scatter(*r.tcp_poses[r.closed, :3, 3].T, color="C3", s=8, label="gripper closed")

@@ -102,6 +102,10 @@ def reject_outliers(
 
     Returns:
         The trajectory with outliers invalid, and the (T, 21) bool mask of outliers.
+
+    In the first and last half-window the median sees one side only, so a hand that
+    moves faster than about threshold / (window / 2) frames there may be flagged; the
+    retargeting then holds the nearest good pose for those frames.
     """
     if threshold_m < 0 or window < 1 or window % 2 == 0:
         raise ValidationError(f"outlier threshold {threshold_m} m / window {window}: expected >= 0 and an odd window")
@@ -109,7 +113,9 @@ def reject_outliers(
     if threshold_m == 0 or traj.num_frames < window:
         return traj, outliers
     half = window // 2
-    padded = np.pad(traj.keypoints, ((half, half), (0, 0), (0, 0)), mode="edge")
+    # NaN padding: at the ends the median uses real neighbours only (edge padding would
+    # let a glitch on the first frame outvote them).
+    padded = np.pad(traj.keypoints, ((half, half), (0, 0), (0, 0)), mode="constant", constant_values=np.nan)
     windows = np.lib.stride_tricks.sliding_window_view(padded, window, axis=0)  # (T, 21, 3, window)
     with warnings.catch_warnings():  # all-NaN windows (long gaps) give NaN, as wanted
         warnings.simplefilter("ignore", RuntimeWarning)

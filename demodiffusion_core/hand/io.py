@@ -49,6 +49,8 @@ def _read_npy(source: Path | bytes, label: str) -> np.ndarray:
             if not source:
                 raise DemoFormatError(f"{label}: empty file, expected a .npy array of shape (T, 21, 3)")
             return np.load(io.BytesIO(source), allow_pickle=False)
+        if source.is_dir():
+            raise DemoFormatError(f"{label}: is a folder, expected a .npy file")
         if source.stat().st_size == 0:
             raise DemoFormatError(f"{label}: empty file, expected a .npy array of shape (T, 21, 3)")
         return np.load(source, allow_pickle=False)
@@ -61,7 +63,7 @@ def _read_npy(source: Path | bytes, label: str) -> np.ndarray:
 
 
 def _check_release_array(arr: np.ndarray, label: str) -> np.ndarray:
-    if not isinstance(arr, np.ndarray) or not np.issubdtype(arr.dtype, np.number):
+    if not isinstance(arr, np.ndarray) or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise DemoFormatError(f"{label}: dtype {getattr(arr, 'dtype', type(arr))}, expected a float array")
     if arr.ndim != 3 or arr.shape[1:] != (NUM_KEYPOINTS, 3):
         raise DemoFormatError(f"{label}: shape {arr.shape}, expected (T, {NUM_KEYPOINTS}, 3)")

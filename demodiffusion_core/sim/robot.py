@@ -5,10 +5,16 @@ held for one control period (1/15 s by default). Each `step`:
 
 1. validates the action: shape (8,), finite, gripper in [0, 1] (else `ValidationError`,
    a `ValueError`);
-2. clips each joint velocity to the URDF velocity limit (`PandaModel().limits`);
-3. keeps the TCP in the workspace box: the TCP velocity predicted by the TCP
-   Jacobian, v_tcp = J v, is projected so that after one period the TCP does not
-   leave the box (a TCP already outside may not move further out on that axis).
+2. clips each joint velocity to the URDF velocity limit (`PandaModel().limits`), and
+   near a joint limit caps the speed toward it at `limit_approach_rate` times the
+   distance left, so the joint slows down smoothly instead of hitting the limit at
+   full speed and overshooting it;
+3. keeps the TCP in the workspace box: the TCP position after one period, predicted
+   from the current position target with the TCP Jacobian (pinocchio, same URDF:
+   p + J v / rate), is clipped to the box, and the command is
+   corrected to match. A TCP already outside the box on some axis (after a reset, or
+   by the linear prediction's small error on curved paths) is brought back on that
+   axis at `workspace_return_speed`, whatever the command.
    The joint-velocity correction is the damped least-squares solution with zero
    angular change, so motion along the wall and rotation continue; then, if the
    correction pushed a joint over its velocity limit, the whole command is scaled
@@ -98,6 +104,11 @@ class SimRobotConfig:
         max_target_lead: the position target may lead the measured joint position
             by at most this much, radians (anti-windup under contact).
         workspace_damping: damping of the least-squares workspace correction.
+        workspace_return_speed: speed at which a TCP found outside the workspace
+            box is brought back toward it, m/s.
+        limit_approach_rate: near a joint limit, the speed toward it is at most
+            this times the remaining distance, 1/s (5: a joint 0.2 rad from its limit
+            moves toward it at 1 rad/s at most).
     """
 
     control_hz: float = 15.0
@@ -105,6 +116,8 @@ class SimRobotConfig:
     joint_limit_margin: float = 0.01
     max_target_lead: float = 0.05
     workspace_damping: float = 0.01
+    workspace_return_speed: float = 0.05
+    limit_approach_rate: float = 5.0
 
 
 def _read_only(value: object, name: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -179,7 +192,8 @@ class SimRobot:
         self.model = model
         self.data = mujoco.MjData(model)
         self.config = config or SimRobotConfig()
-        self.limits: JointLimits = PandaModel().limits
+        self._kinematics = PandaModel()
+        self.limits: JointLimits = self._kinematics.limits
         self.n_substeps = self._substeps_per_action()
         self._arm_qpos = self._qpos_addresses(ARM_JOINTS)
         self._arm_dof = np.array([model.joint(j).dofadr[0] for j in ARM_JOINTS])
@@ -288,8 +302,9 @@ class SimRobot:
             period divided by the period), and the gripper closing.
         """
         a = validate_action(action)
-        velocity = self._limit_to_workspace(np.clip(a[:NUM_ARM_JOINTS], -self.limits.velocity, self.limits.velocity))
         start = self._anti_windup(self._arm_target)
+        velocity = np.clip(a[:NUM_ARM_JOINTS], -self.limits.velocity, self.limits.velocity)
+        velocity = self._limit_to_workspace(start, self._brake_near_limits(start, velocity))
         end = self.limits.clip(start + velocity * self.control_period, margin=self.config.joint_limit_margin)
         applied = (end - start) / self.control_period
         finger_goal = (1.0 - a[NUM_ARM_JOINTS]) * self._finger_open
@@ -298,20 +313,32 @@ class SimRobot:
         mujoco.mj_forward(self.model, self.data)
         return np.append(applied, a[NUM_ARM_JOINTS])
 
-    def _limit_to_workspace(self, velocity: np.ndarray) -> np.ndarray:
-        """Remove the part of `velocity` (7,) rad/s that would take the TCP out of the box."""
-        box = self.config.workspace
-        p = self.data.site_xpos[self._tcp_site].copy()
-        jac = self.tcp_jacobian()
-        predicted = p + jac[:3] @ velocity * self.control_period
-        lower = np.minimum(box.lower, p)  # outside already: do not go further out
-        upper = np.maximum(box.upper, p)
+    def _brake_near_limits(self, target: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Cap the speed (7,) rad/s toward each joint limit at rate * distance left."""
+        margin, rate = self.config.joint_limit_margin, self.config.limit_approach_rate
+        room_up = np.maximum(self.limits.upper - margin - target, 0.0)
+        room_down = np.maximum(target - (self.limits.lower + margin), 0.0)
+        return np.clip(velocity, -rate * room_down, rate * room_up)
+
+    def _limit_to_workspace(self, target: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Remove the part of `velocity` (7,) rad/s that would take the TCP out of the box.
+
+        The prediction starts from the TCP at the position target (7,) rad, which the
+        arm is converging to, so the servo's lag does not let the TCP overshoot.
+        """
+        box, period = self.config.workspace, self.control_period
+        placement, jac_local = self._kinematics.tcp_placement_and_jacobian(target)
+        rot, p = placement.rotation, placement.translation
+        predicted = p + rot @ (jac_local[:3] @ velocity) * period
+        back = self.config.workspace_return_speed * period
+        lower = np.minimum(box.lower, p + back)  # outside already: come back, at most `back`
+        upper = np.maximum(box.upper, p - back)
         allowed = np.clip(predicted, lower, upper)
-        if np.allclose(allowed, predicted):
+        if np.allclose(allowed, predicted, rtol=0.0, atol=1e-12):
             return velocity
-        twist = np.concatenate([(allowed - predicted) / self.control_period, np.zeros(3)])
+        twist = np.concatenate([rot.T @ (allowed - predicted) / period, np.zeros(3)])  # TCP frame
         damping = self.config.workspace_damping ** 2 * np.eye(6)
-        corrected = velocity + jac.T @ np.linalg.solve(jac @ jac.T + damping, twist)
+        corrected = velocity + jac_local.T @ np.linalg.solve(jac_local @ jac_local.T + damping, twist)
         ratio = np.max(np.abs(corrected) / self.limits.velocity)
         return corrected / max(ratio, 1.0)
 

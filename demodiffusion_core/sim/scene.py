@@ -112,27 +112,37 @@ class ArmGains:
 
 @dataclass(frozen=True)
 class GripperGains:
-    """Position servo of each finger (prismatic, 0 = closed, 0.04 m = open).
+    """Position servo and contact model of each finger (prismatic joint in metres,
+    0 = closed, 0.04 = open).
 
-    A 4 cm object stops each finger 2 cm short of a closed target, so it is squeezed
-    with min(kp * 0.02, force_limit) per finger.
+    The servo is stiff but force-limited, so once a finger is held back by an object
+    by more than force_limit / kp (4 mm by default) it squeezes with `force_limit`
+    whatever the object's width, like the Franka Hand's force-controlled grasp.
+
+    The finger geoms carry contact priority 1: in a contact with any other geom
+    their friction, condim, solref and solimp are the ones used (rubber pads).
 
     Attributes:
         kp: stiffness, N / m.
         kv: damping, N s / m.
         force_limit: actuator force bound, N per finger (Franka Hand: 70 N
-            continuous grasp force in total).
-        armature: added finger inertia, kg (slows the 15 g fingers to a stable
-            rate at the physics timestep).
+            continuous grasp force for both fingers).
+        armature: added finger inertia, kg (keeps the stiff finger servo stable at
+            the physics timestep).
         pad_friction: (sliding, torsional, rolling) friction of the finger geoms.
+        pad_solref: (timeconst s, dampratio) of finger contacts: stiffer than
+            MuJoCo's default (0.02, 1), so a squeezed object sinks in about 0.5 mm.
+        pad_solimp: (dmin, dmax, width m) impedance of finger contacts.
         equality_solref: (timeconst s, dampratio) of the finger coupling equality.
     """
 
-    kp: float = 1500.0
-    kv: float = 30.0
-    force_limit: float = 35.0
+    kp: float = 5000.0
+    kv: float = 40.0
+    force_limit: float = 20.0
     armature: float = 0.05
     pad_friction: tuple[float, float, float] = (1.5, 0.01, 0.0001)
+    pad_solref: tuple[float, float] = (0.01, 1.0)
+    pad_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     equality_solref: tuple[float, float] = (0.005, 1.0)
 
 
@@ -206,9 +216,18 @@ def _configure_panda(spec: mujoco.MjSpec, config: SceneConfig) -> None:
         for geom in body.geoms:
             geom.rgba = [0.15, 0.15, 0.15, 1.0] if is_finger else [0.92, 0.92, 0.92, 1.0]
             if is_finger:
-                geom.friction = list(config.gripper.pad_friction)
-                geom.condim = config.contact_condim
+                _make_pad(geom, config)
     spec.body(TCP_BODY).add_site(name=TCP_SITE, size=[0.005, 0.005, 0.005], group=4, rgba=[1, 0, 0, 1])
+
+
+def _make_pad(geom: mujoco.MjsGeom, config: SceneConfig) -> None:
+    """Give a finger geom the rubber-pad contact model (see `GripperGains`)."""
+    grip = config.gripper
+    geom.priority = 1
+    geom.condim = config.contact_condim
+    geom.friction = list(grip.pad_friction)
+    geom.solref = list(grip.pad_solref)
+    geom.solimp = [*grip.pad_solimp, 0.5, 2.0]  # MuJoCo's default midpoint and power
 
 
 def _configure_finger_equality(spec: mujoco.MjSpec, config: SceneConfig) -> None:
