@@ -11,14 +11,15 @@ held for one control period (1/15 s by default). Each `step`:
    full speed and overshooting it;
 3. keeps the TCP in the workspace box: the TCP position after one period, predicted
    from the current position target with the TCP Jacobian (pinocchio, same URDF:
-   p + J v / rate), is clipped to the box, and the command is
-   corrected to match. A TCP already outside the box on some axis (after a reset, or
-   by the linear prediction's small error on curved paths) is brought back on that
-   axis at `workspace_return_speed`, whatever the command.
-   The joint-velocity correction is the damped least-squares solution with zero
-   angular change, so motion along the wall and rotation continue; then, if the
-   correction pushed a joint over its velocity limit, the whole command is scaled
-   down uniformly (never clipped per joint, which could point it outward again);
+   p + J v / rate), is clipped to the box, and the joint velocities are corrected
+   to match: the correction is the damped least-squares solution with zero angular
+   change, so only the outward part of the TCP motion is removed, and motion along
+   the wall and rotation continue. If the correction pushed a joint over its
+   velocity limit, the whole command is scaled down uniformly (not clipped per
+   joint, which could point it outward again). A TCP already outside the box on
+   some axis (after a reset, or by the linear prediction's small error on curved
+   paths) is brought back on that axis at `workspace_return_speed`, whatever the
+   command;
 4. integrates the velocity into the joint position target over the period:
    target += v / rate, clipped to the joint limits minus `joint_limit_margin`. The
    target integrates from the previous target, not from the measured position, so
@@ -86,10 +87,6 @@ class WorkspaceBox:
         if lo.shape != (3,) or hi.shape != (3,) or np.any(lo >= hi):
             raise ValidationError(f"workspace: lower {self.lower}, upper {self.upper}; expected 3 values each, lower < upper")
 
-    def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
-        """Whether the point p (3,) lies in the box, within `tol` metres."""
-        return bool(np.all(p >= np.asarray(self.lower) - tol) and np.all(p <= np.asarray(self.upper) + tol))
-
 
 @dataclass(frozen=True)
 class SimRobotConfig:
@@ -120,10 +117,6 @@ class SimRobotConfig:
     limit_approach_rate: float = 5.0
 
 
-def _read_only(value: object, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    return as_array(name, value, shape)
-
-
 @dataclass(frozen=True, eq=False)
 class RobotObservation:
     """The robot's proprioceptive state at one instant.
@@ -146,9 +139,9 @@ class RobotObservation:
     tcp_pose: np.ndarray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "q", _read_only(self.q, "q", (NUM_ARM_JOINTS,)))
-        object.__setattr__(self, "dq", _read_only(self.dq, "dq", (NUM_ARM_JOINTS,)))
-        object.__setattr__(self, "tcp_pose", _read_only(self.tcp_pose, "tcp_pose", (4, 4)))
+        object.__setattr__(self, "q", as_array("q", self.q, (NUM_ARM_JOINTS,)))
+        object.__setattr__(self, "dq", as_array("dq", self.dq, (NUM_ARM_JOINTS,)))
+        object.__setattr__(self, "tcp_pose", as_array("tcp_pose", self.tcp_pose, (4, 4)))
         object.__setattr__(self, "time", float(self.time))
         object.__setattr__(self, "gripper_opening", float(self.gripper_opening))
 
@@ -279,13 +272,6 @@ class SimRobot:
             time=d.time, q=d.qpos[self._arm_qpos], dq=d.qvel[self._arm_dof],
             gripper_opening=opening, tcp_pose=pose,
         )
-
-    def tcp_jacobian(self) -> np.ndarray:
-        """(6, 7) world-frame Jacobian of the TCP: rows (linear m/s, angular rad/s)."""
-        jacp = np.zeros((3, self.model.nv))
-        jacr = np.zeros((3, self.model.nv))
-        mujoco.mj_jacSite(self.model, self.data, jacp, jacr, self._tcp_site)
-        return np.vstack([jacp[:, self._arm_dof], jacr[:, self._arm_dof]])
 
     # ------------------------------------------------------------------ action
 

@@ -163,6 +163,9 @@ class SceneConfig:
         gripper: finger servo gains and friction.
         offscreen_size: (width, height) of the offscreen framebuffer, pixels: the
             largest image `SimRobot.render` can produce.
+        offscreen_samples: multisample anti-aliasing of offscreen rendering. 0 by
+            default: with Mesa's CPU renderer, MuJoCo's default of 4 made a 320x240
+            frame about 2.6 times slower (8.3 ms against 3.2 ms here).
         capture_target: (3,) point the capture cameras look at, world frame, metres.
     """
 
@@ -175,6 +178,7 @@ class SceneConfig:
     arm: ArmGains = field(default_factory=ArmGains)
     gripper: GripperGains = field(default_factory=GripperGains)
     offscreen_size: tuple[int, int] = (1280, 960)
+    offscreen_samples: int = 0
     capture_target: tuple[float, float, float] = (0.5, 0.0, 0.15)
 
 
@@ -192,7 +196,7 @@ def panda_mjcf_ready_urdf() -> str:
     text = panda_urdf_path().read_text()
     text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.DOTALL)
     text = text.replace("package://", f"{robots_share_dir()}/")
-    compiler = '<mujoco><compiler strippath="false" fusestatic="false" discardvisual="false"/></mujoco>'
+    compiler = '<mujoco><compiler strippath="false" fusestatic="false"/></mujoco>'
     text, count = re.subn(r"(<robot\b[^>]*>)", r"\1" + compiler, text, count=1)
     if count != 1:
         raise RuntimeError(f"{panda_urdf_path()}: no <robot> element found")
@@ -278,6 +282,7 @@ def _configure_options(spec: mujoco.MjSpec, config: SceneConfig) -> None:
     spec.option.impratio = config.impratio
     spec.visual.global_.offwidth = config.offscreen_size[0]
     spec.visual.global_.offheight = config.offscreen_size[1]
+    spec.visual.quality.offsamples = config.offscreen_samples
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
 
