@@ -12,10 +12,10 @@ from typing import Sequence
 
 from demodiffusion_core.errors import DemoDiffusionError
 
-from app.commands import bench, retarget
+from app.commands import bench, retarget, sim
 
 #: Each module contributes `register(subparsers)`; its parsers set `func`.
-COMMANDS = (retarget, bench)
+COMMANDS = (retarget, sim, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 
 from app.output import emit
 
-BENCHMARKS = ("retarget",)
+#: Each names a module `bench.<name>` with `run(repeats) -> dict` and `describe(dict) -> str`.
+BENCHMARKS = ("retarget", "sim")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,7 +19,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench import retarget
-
-    emit(retarget.run(args.repeats), args.json, retarget.describe)
+    module = importlib.import_module(f"bench.{args.name}")
+    emit(module.run(args.repeats), args.json, module.describe)
     return 0

@@ -1,0 +1,109 @@
+"""Policy configurations: network size, objective, schedule and training budget."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Literal
+
+from demodiffusion_core.errors import ValidationError
+
+Objective = Literal["ddim", "flow"]
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Everything that defines a policy and how it is trained.
+
+    Attributes:
+        name: config name ("tiny", "default", ...).
+        objective: "ddim" (DDPM training with epsilon prediction, DDIM sampling) or
+            "flow" (flow matching, openpi convention: t = 1 noise, t = 0 data,
+            x_t = t eps + (1 - t) a, the network predicts eps - a).
+        horizon: H, actions predicted per call (DROID layout: 10).
+        n_obs_steps: observations the policy is conditioned on (the current one and
+            n_obs_steps - 1 before it).
+        action_dim: 7 joint velocities + gripper closing.
+        obs_dim: per-step observation vector size (see `policy.features`).
+        down_dims: channel widths of the U-Net levels.
+        kernel_size: 1-D convolution kernel.
+        n_groups: GroupNorm groups.
+        step_embed_dim: sinusoidal step embedding size.
+        text_dim: size of the prompt embedding fed to the network (projected from
+            the text encoder's output).
+        train_timesteps: DDPM training steps (cosine schedule).
+        inference_steps: S, DDIM or Euler steps of a full sample.
+        batch_size, learning_rate, weight_decay, train_steps, warmup_steps: training.
+        ema_decay: EMA of the weights used for sampling.
+        seed: training seed.
+        log_every: loss logging period (steps).
+    """
+
+    name: str = "default"
+    objective: Objective = "ddim"
+    horizon: int = 10
+    n_obs_steps: int = 2
+    action_dim: int = 8
+    obs_dim: int = 28
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    text_dim: int = 64
+    train_timesteps: int = 100
+    inference_steps: int = 20
+    batch_size: int = 256
+    learning_rate: float = 3e-4
+    weight_decay: float = 1e-6
+    train_steps: int = 6000
+    warmup_steps: int = 200
+    ema_decay: float = 0.995
+    seed: int = 0
+    log_every: int = 50
+
+    def __post_init__(self) -> None:
+        if self.objective not in ("ddim", "flow"):
+            raise ValidationError(f"objective: {self.objective!r}, expected 'ddim' or 'flow'")
+        for name in ("horizon", "n_obs_steps", "train_timesteps", "inference_steps", "batch_size", "train_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValidationError(f"{name}: {getattr(self, name)!r}, expected an integer >= 1")
+        if self.inference_steps > self.train_timesteps and self.objective == "ddim":
+            raise ValidationError("inference_steps: more DDIM steps than training timesteps")
+        object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
+        if any(d % self.n_groups for d in self.down_dims):
+            raise ValidationError(f"down_dims {self.down_dims} must be multiples of n_groups {self.n_groups}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PolicyConfig":
+        data = dict(data)
+        data["down_dims"] = tuple(data.get("down_dims", cls.down_dims))
+        return cls(**data)
+
+    def with_(self, **changes: object) -> "PolicyConfig":
+        return replace(self, **changes)
+
+
+#: Named configurations for `demodiffusion train --config NAME`.
+CONFIGS: dict[str, PolicyConfig] = {
+    # Trains in seconds: for tests.
+    "tiny": PolicyConfig(name="tiny", down_dims=(16, 32), n_groups=4, step_embed_dim=16, text_dim=8,
+                         kernel_size=3, train_steps=60, warmup_steps=5, batch_size=32, inference_steps=10,
+                         train_timesteps=50, log_every=10, learning_rate=2e-3, ema_decay=0.9),
+    "tiny-flow": PolicyConfig(name="tiny-flow", objective="flow", down_dims=(16, 32), n_groups=4, step_embed_dim=16,
+                              text_dim=8, kernel_size=3, train_steps=60, warmup_steps=5, batch_size=32,
+                              inference_steps=10, train_timesteps=50, log_every=10, learning_rate=2e-3,
+                              ema_decay=0.9),
+    # The bundled policy: about 2.3M parameters, sized for ~45 minutes on 2 cores.
+    "default": PolicyConfig(name="default"),
+    "default-flow": PolicyConfig(name="default-flow", objective="flow"),
+}
+
+
+def get_config(name: str) -> PolicyConfig:
+    try:
+        return CONFIGS[name]
+    except KeyError:
+        raise ValidationError(f"config: unknown {name!r}, expected one of {', '.join(CONFIGS)}") from None
+
+

@@ -1,0 +1,78 @@
+"""Training windows from the simulated robot dataset (`demodiffusion_core.sim.dataset`).
+
+Each control step t of each episode gives one sample: the observation features of
+steps t - n_obs + 1 .. t (the first repeated before the start), and the action chunk
+t .. t + H - 1. Past the end the chunk holds still: zero joint velocities, the last
+gripper command. The prompt is kept as an index into the dataset's prompt list.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from demodiffusion_core.errors import DemoFormatError
+from demodiffusion_core.policy.features import history, observation_vector
+
+
+@dataclass(frozen=True, eq=False)
+class TrainingWindows:
+    """Attributes:
+    obs: (M, n_obs, 28) float64; actions: (M, H, 8) float64; prompt_index: (M,) int;
+    prompts: the distinct prompts; dataset_hash: sha256 of the episode files.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    prompt_index: np.ndarray
+    prompts: tuple[str, ...]
+    dataset_hash: str
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+
+def episode_files(data_dir: Path) -> list[Path]:
+    data_dir = Path(data_dir)
+    manifest = data_dir / "manifest.json"
+    if not manifest.is_file():
+        raise DemoFormatError(f"{data_dir}: no manifest.json; expected a folder written by `demodiffusion sim dataset`")
+    entries = json.loads(manifest.read_text()).get("episodes", [])
+    files = [data_dir / "episodes" / e["file"] if not str(e["file"]).startswith("episodes") else data_dir / e["file"] for e in entries]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        raise DemoFormatError(f"{data_dir}: manifest lists missing episode files, e.g. {missing[0]}")
+    if not files:
+        raise DemoFormatError(f"{data_dir}: the manifest lists no episodes")
+    return sorted(files)
+
+
+def action_chunks(actions: np.ndarray, horizon: int) -> np.ndarray:
+    """(N, H, 8) chunks starting at every step, holding still past the end."""
+    hold = np.zeros((horizon, actions.shape[1]))
+    hold[:, -1] = actions[-1, -1]
+    padded = np.concatenate([actions, hold])
+    idx = np.arange(len(actions))[:, None] + np.arange(horizon)[None]
+    return padded[idx]
+
+
+def load_windows(data_dir: str | Path, horizon: int, n_obs_steps: int) -> TrainingWindows:
+    """All training windows of a dataset folder."""
+    files = episode_files(Path(data_dir))
+    digest = hashlib.sha256()
+    obs, acts, pidx, prompts = [], [], [], []
+    for f in files:
+        digest.update(f.read_bytes())
+        with np.load(f, allow_pickle=False) as z:
+            frames = observation_vector(z["q"], z["gripper_opening"], z["tcp_pose"], z["object_state"])
+            prompt = str(z["prompt"])
+            actions = np.asarray(z["actions"], dtype=np.float64)
+        if prompt not in prompts:
+            prompts.append(prompt)
+        obs.append(np.stack([history(frames, t, n_obs_steps) for t in range(len(frames))]))
+        acts.append(action_chunks(actions, horizon))
+        pidx.append(np.full(len(frames), prompts.index(prompt)))
+    return TrainingWindows(np.concatenate(obs), np.concatenate(acts), np.concatenate(pidx), tuple(prompts), digest.hexdigest())

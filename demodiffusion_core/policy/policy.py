@@ -1,0 +1,195 @@
+"""The diffusion / flow-matching policy: pi(a_t..t+H-1 | o_<=t, prompt).
+
+`DiffusionPolicy.sample` is the one sampling entry point:
+
+    actions = policy.sample(obs, prompts, init_actions=None, noise_level=1.0, generator=g)
+
+With `noise_level = 1` it is the base policy: the chunk starts as pure noise and all S
+steps run. With `init_actions` and 0 < noise_level < 1 the given chunk is noised to
+that level and only the last round(S k) steps run (what DemoDiffusion's `refine` uses);
+`noise_level = 0` returns `init_actions` unchanged. The noise is drawn the same way in
+every case, so a seed gives the same result whichever way a caller reaches level 1.
+
+Shapes: obs (B, n_obs_steps, obs_dim) raw features (`policy.features`), prompts a
+string or B strings, actions (B, H, 8) raw DROID actions (rad/s, gripper in [0, 1]).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from demodiffusion_core.checks import check_unit_interval
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.config import PolicyConfig
+from demodiffusion_core.policy.normalizer import Normalizer
+from demodiffusion_core.policy.schedules import (
+    cosine_alphas_cumprod,
+    ddim_step,
+    ddim_timesteps,
+    flow_times,
+    steps_for_noise_level,
+)
+from demodiffusion_core.policy.text import EMBED_DIM, PromptEncoder
+from demodiffusion_core.policy.unet import ConditionalUnet1D
+
+GRIPPER = 7
+
+
+class DiffusionPolicy(nn.Module):
+    """Network, normalizers, prompt embeddings and schedule of one policy.
+
+    Args:
+        config: the policy's configuration.
+        obs_normalizer: (obs_dim,) statistics of the observation features.
+        action_normalizer: (8,) statistics of the actions.
+        prompt_embeddings: cached sentence embeddings of known prompts (384,).
+    """
+
+    def __init__(
+        self,
+        config: PolicyConfig,
+        obs_normalizer: Normalizer,
+        action_normalizer: Normalizer,
+        prompt_embeddings: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        super().__init__()
+        self.config = config
+        self.obs_normalizer = obs_normalizer
+        self.action_normalizer = action_normalizer
+        self.prompt_embeddings = {k: np.asarray(v, dtype=np.float32) for k, v in (prompt_embeddings or {}).items()}
+        self._encoder = PromptEncoder()
+        self.text_proj = nn.Linear(EMBED_DIM, config.text_dim)
+        self.net = ConditionalUnet1D(
+            config.action_dim,
+            config.n_obs_steps * config.obs_dim + config.text_dim,
+            config.down_dims,
+            config.kernel_size,
+            config.n_groups,
+            config.step_embed_dim,
+        )
+        self.register_buffer("alphas_cumprod", cosine_alphas_cumprod(config.train_timesteps), persistent=False)
+
+    # ---------------------------------------------------------------- conditioning
+
+    def embed_prompts(self, prompts: str | Sequence[str], batch: int) -> torch.Tensor:
+        """(B, 384) embeddings: cached ones, the rest encoded (and cached)."""
+        if isinstance(prompts, str):
+            prompts = [prompts] * batch
+        if len(prompts) != batch:
+            raise ValidationError(f"prompts: {len(prompts)} given, expected 1 or {batch} (one per observation)")
+        missing = sorted({p for p in prompts if p not in self.prompt_embeddings})
+        if missing:
+            for p, e in zip(missing, self._encoder.encode(missing)):
+                self.prompt_embeddings[p] = e
+        return torch.from_numpy(np.stack([self.prompt_embeddings[p] for p in prompts]))
+
+    def condition(self, obs_norm: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        """(B, n_obs, D) normalized observations and (B, 384) text -> (B, cond_dim)."""
+        return torch.cat([obs_norm.flatten(1), self.text_proj(text)], dim=-1)
+
+    # ---------------------------------------------------------------- training
+
+    def loss(self, obs_norm: torch.Tensor, text: torch.Tensor, actions_norm: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """Mean squared error of the objective on a normalized batch."""
+        cond = self.condition(obs_norm, text)
+        eps = torch.randn(actions_norm.shape, generator=generator)
+        B = actions_norm.shape[0]
+        if self.config.objective == "ddim":
+            t = torch.randint(0, self.config.train_timesteps, (B,), generator=generator)
+            abar = self.alphas_cumprod[t].float()[:, None, None]
+            x_t = abar.sqrt() * actions_norm + (1 - abar).sqrt() * eps
+            return torch.mean((self.net(x_t, t, cond) - eps) ** 2)
+        t = torch.rand((B,), generator=generator)
+        x_t = t[:, None, None] * eps + (1 - t[:, None, None]) * actions_norm
+        return torch.mean((self.net(x_t, t * self.config.train_timesteps, cond) - (eps - actions_norm)) ** 2)
+
+    # ---------------------------------------------------------------- sampling
+
+    def _check_inputs(self, obs: np.ndarray, init_actions: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        c = self.config
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim == 2:
+            obs = obs[None]
+        if obs.ndim != 3 or obs.shape[1:] != (c.n_obs_steps, c.obs_dim):
+            raise ValidationError(f"obs: shape {obs.shape}, expected (B, {c.n_obs_steps}, {c.obs_dim})")
+        if not np.all(np.isfinite(obs)):
+            raise ValidationError("obs: non-finite values, expected finite observation features")
+        if init_actions is not None:
+            init_actions = np.asarray(init_actions, dtype=np.float64)
+            if init_actions.ndim == 2:
+                init_actions = init_actions[None]
+            want = (len(obs), c.horizon, c.action_dim)
+            if init_actions.shape != want:
+                raise ValidationError(f"init_actions: shape {init_actions.shape}, expected {want}")
+            if not np.all(np.isfinite(init_actions)):
+                raise ValidationError("init_actions: non-finite values, expected a finite action chunk")
+        return obs, init_actions
+
+    @torch.no_grad()
+    def sample(
+        self,
+        obs: np.ndarray,
+        prompts: str | Sequence[str],
+        init_actions: np.ndarray | None = None,
+        noise_level: float = 1.0,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
+        """Sample (B, H, 8) action chunks; see the module docstring.
+
+        Args:
+            obs: (B, n_obs_steps, obs_dim) or (n_obs_steps, obs_dim) raw features.
+            prompts: one prompt for all, or one per row.
+            init_actions: (B, H, 8) raw chunk to start from (needed when k < 1).
+            noise_level: k = s*/S in [0, 1].
+            generator: torch generator for the noise (reproducible results).
+
+        Returns:
+            (B, H, 8) float64 raw actions, gripper clipped to [0, 1].
+        """
+        k = check_unit_interval("noise_level", noise_level)
+        obs, init_actions = self._check_inputs(obs, init_actions)
+        if k < 1 and init_actions is None:
+            raise ValidationError(f"init_actions: required when noise_level < 1 (got {k})")
+        c = self.config
+        B = len(obs)
+        eps = torch.randn((B, c.horizon, c.action_dim), generator=generator)
+        n = steps_for_noise_level(k, c.inference_steps)
+        if n == 0:
+            return init_actions.copy()
+        cond = self.condition(torch.from_numpy(self.obs_normalizer.normalize(obs)).float(), self.embed_prompts(prompts, B))
+        a = None if n == c.inference_steps else torch.from_numpy(self.action_normalizer.normalize(init_actions)).float()
+        x = self._denoise(eps, a, n, cond)
+        out = self.action_normalizer.denormalize(x.double().numpy())
+        out[..., GRIPPER] = np.clip(out[..., GRIPPER], 0.0, 1.0)
+        return out
+
+    def _denoise(self, eps: torch.Tensor, a: torch.Tensor | None, n: int, cond: torch.Tensor) -> torch.Tensor:
+        """Run the last n of the S steps. a is the normalized chunk to noise (None: start
+        from pure noise, the base policy)."""
+        c = self.config
+        S = c.inference_steps
+        B = eps.shape[0]
+        if c.objective == "ddim":
+            ts = ddim_timesteps(c.train_timesteps, S)[S - n :]
+            abar = self.alphas_cumprod.float()
+            x = eps if a is None else abar[ts[0]].sqrt() * a + (1 - abar[ts[0]]).sqrt() * eps
+            for i, t in enumerate(ts):
+                eps_hat = self.net(x, torch.full((B,), int(t)), cond)
+                abar_prev = abar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0)
+                x = ddim_step(x, eps_hat, abar[t], abar_prev)
+            return x
+        times = flow_times(S)[S - n :]
+        t0 = float(times[0])
+        x = eps if a is None else t0 * eps + (1 - t0) * a
+        dt = 1.0 / S
+        for t in times:
+            v = self.net(x, torch.full((B,), float(t) * c.train_timesteps), cond)
+            x = x - dt * v
+        return x
+
+    @property
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

@@ -1,0 +1,147 @@
+"""Training the policy: AdamW with warmup + cosine decay, EMA weights, resumable.
+
+Deterministic for a config seed on one machine: the batch order and the noise come
+from one `torch.Generator`, and torch runs with deterministic algorithms.
+
+Resuming: every `checkpoint_every` steps the full training state (weights, EMA,
+optimizer, scheduler, generator, loss record) is written beside the output as
+`<out>.state`; `train(..., resume=True)` continues from it. The final checkpoint holds
+the EMA weights.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from demodiffusion_core.atomic import atomic_write
+from demodiffusion_core.policy.checkpoint import save_checkpoint
+from demodiffusion_core.policy.config import PolicyConfig
+from demodiffusion_core.policy.data import TrainingWindows, load_windows
+from demodiffusion_core.policy.normalizer import Normalizer
+from demodiffusion_core.policy.policy import DiffusionPolicy
+from demodiffusion_core.policy.text import PromptEncoder
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What `train` did; `to_json` gives the CLI's --json object."""
+
+    initial_loss: float
+    final_loss: float
+    steps: int
+    seconds: float
+    checkpoint: str
+    losses: tuple[tuple[int, float], ...]
+
+    def to_json(self) -> dict:
+        return {"initial_loss": self.initial_loss, "final_loss": self.final_loss, "steps": self.steps,
+                "seconds": self.seconds, "checkpoint": self.checkpoint}
+
+
+def build_policy(config: PolicyConfig, windows: TrainingWindows, encoder: PromptEncoder | None = None) -> DiffusionPolicy:
+    """A fresh policy with normalizers fitted on the windows and the prompts embedded."""
+    obs_norm = Normalizer.fit(windows.obs.reshape(-1, windows.obs.shape[-1]))
+    act_norm = Normalizer.fit(windows.actions.reshape(-1, windows.actions.shape[-1]))
+    embeddings = (encoder or PromptEncoder()).encode(list(windows.prompts))
+    torch.manual_seed(config.seed)
+    return DiffusionPolicy(config, obs_norm, act_norm, dict(zip(windows.prompts, embeddings)))
+
+
+def _lr_factor(step: int, config: PolicyConfig) -> float:
+    if step < config.warmup_steps:
+        return (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.train_steps - config.warmup_steps)
+    return 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    with torch.no_grad():
+        for pe, pm in zip(ema.parameters(), model.parameters()):
+            pe.mul_(decay).add_(pm, alpha=1 - decay)
+
+
+def train(
+    config: PolicyConfig,
+    data_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    resume: bool = False,
+    checkpoint_every: int = 500,
+    progress: Callable[[int, float], None] | None = None,
+    encoder: PromptEncoder | None = None,
+) -> TrainResult:
+    """Train a policy on a dataset folder and write its checkpoint to `out`.
+
+    Args:
+        config: network, objective and training budget.
+        data_dir: a folder written by `demodiffusion sim dataset`.
+        out: checkpoint path.
+        resume: continue from `<out>.state` if it exists.
+        checkpoint_every: steps between training-state saves.
+        progress: called as progress(step, loss) after every step.
+        encoder: prompt encoder (shared across calls in tests).
+    """
+    torch.use_deterministic_algorithms(True)
+    start_time = time.perf_counter()
+    out = Path(out)
+    state_path = out.with_name(out.name + ".state")
+    windows = load_windows(data_dir, config.horizon, config.n_obs_steps)
+    policy = build_policy(config, windows, encoder)
+    ema = copy.deepcopy(policy)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: _lr_factor(s, config))
+    generator = torch.Generator().manual_seed(config.seed)
+    losses: list[tuple[int, float]] = []
+    step = 0
+    elapsed_before = 0.0
+    if resume and state_path.is_file():
+        state = torch.load(state_path, map_location="cpu", weights_only=False)
+        policy.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        generator.set_state(state["generator"])
+        losses, step, elapsed_before = list(state["losses"]), state["step"], state["seconds"]
+
+    obs = torch.from_numpy(policy.obs_normalizer.normalize(windows.obs)).float()
+    actions = torch.from_numpy(policy.action_normalizer.normalize(windows.actions)).float()
+    text = torch.from_numpy(np.stack([policy.prompt_embeddings[p] for p in windows.prompts]))
+    prompt_index = torch.from_numpy(windows.prompt_index).long()
+    policy.train()
+    window_losses: list[float] = []
+    while step < config.train_steps:
+        idx = torch.randint(0, len(windows), (config.batch_size,), generator=generator)
+        loss = policy.loss(obs[idx], text[prompt_index[idx]], actions[idx], generator)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        optimizer.step()
+        scheduler.step()
+        _ema_update(ema, policy, config.ema_decay if step >= config.warmup_steps else 0.0)
+        step += 1
+        value = loss.item()
+        window_losses.append(value)
+        if step % config.log_every == 0 or step == config.train_steps or step == 1:
+            losses.append((step, float(np.mean(window_losses))))
+            window_losses = []
+        if progress:
+            progress(step, value)
+        if step % checkpoint_every == 0 and step < config.train_steps:
+            seconds = elapsed_before + time.perf_counter() - start_time
+            snapshot = {"model": policy.state_dict(), "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
+                        "scheduler": scheduler.state_dict(), "generator": generator.get_state(), "losses": losses,
+                        "step": step, "seconds": seconds}
+            atomic_write(state_path, lambda f: torch.save(snapshot, f))
+    seconds = elapsed_before + time.perf_counter() - start_time
+    record = {"steps": step, "seconds": seconds, "losses": [list(x) for x in losses], "examples": len(windows)}
+    save_checkpoint(ema, out, dataset_hash=windows.dataset_hash, train_record=record)
+    state_path.unlink(missing_ok=True)
+    return TrainResult(losses[0][1], losses[-1][1], step, seconds, str(out), tuple(losses))

@@ -1,0 +1,78 @@
+"""A small dataset in the sim dataset's on-disk format, and a fast prompt encoder.
+
+The dataset is synthetic but structured: the expert's joint velocities drive the arm
+toward a target given in the object state, so a policy can learn it.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demodiffusion_core.policy.text import EMBED_DIM
+
+
+class HashingEncoder:
+    """Test double for the sentence encoder: a deterministic unit vector per prompt."""
+
+    def encode(self, prompts):
+        out = []
+        for p in prompts:
+            seed = int.from_bytes(hashlib.sha256(p.encode()).digest()[:8], "little")
+            v = np.random.default_rng(seed).normal(size=EMBED_DIM)
+            out.append(v / np.linalg.norm(v))
+        return np.asarray(out, dtype=np.float32).reshape(-1, EMBED_DIM)
+
+
+def write_dataset(root: Path, episodes: int = 6, steps: int = 30, seed: int = 0) -> Path:
+    rng = np.random.default_rng(seed)
+    (root / "episodes").mkdir(parents=True)
+    entries = []
+    for e in range(episodes):
+        prompt = ["reach the left target", "reach the right target"][e % 2]
+        goal = rng.uniform(-1, 1, 7)
+        q = np.zeros((steps, 7))
+        actions = np.zeros((steps, 8))
+        for t in range(steps):
+            v = np.clip(2.0 * (goal - q[t]), -1.5, 1.5)
+            actions[t, :7] = v
+            actions[t, 7] = float(t > steps // 2)
+            if t + 1 < steps:
+                q[t + 1] = q[t] + v / 15
+        tcp = np.tile(np.eye(4), (steps, 1, 1))
+        tcp[:, :3, 3] = q[:, :3] * 0.1 + [0.5, 0, 0.3]
+        obj = np.zeros((steps, 11))
+        obj[:, :7] = goal
+        name = f"toy-{e:06d}.npz"
+        np.savez_compressed(root / "episodes" / name, q=q, dq=np.zeros_like(q), gripper_opening=1 - actions[:, 7],
+                            tcp_pose=tcp, object_state=obj, actions=actions, executed_actions=actions,
+                            timestamps=np.arange(steps) / 15, rate_hz=15.0, task="toy", prompt=prompt, seed=e,
+                            layout="{}", distractors=0, action_noise_std=0.0, format_version=1)
+        entries.append({"file": name, "task": "toy", "seed": e, "steps": steps})
+    (root / "manifest.json").write_text(json.dumps({"format": "demodiffusion-sim-dataset", "format_version": 1, "episodes": entries}))
+    return root
+
+
+@pytest.fixture(scope="session")
+def toy_dataset(tmp_path_factory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("dataset"))
+
+
+@pytest.fixture(scope="session")
+def encoder() -> HashingEncoder:
+    return HashingEncoder()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def one_torch_thread():
+    """Training in tests runs on one thread: with other work on both cores, two
+    threads spin against each other (10x slower, measured here)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
