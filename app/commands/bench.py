@@ -7,7 +7,7 @@ import importlib
 from app.output import emit
 
 #: Each names a module `bench.<name>` with `run(repeats) -> dict` and `describe(dict) -> str`.
-BENCHMARKS = ("retarget", "sim")
+BENCHMARKS = ("retarget", "sim", "policy", "refine")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

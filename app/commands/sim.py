@@ -3,6 +3,7 @@
     sim tasks                       each task's name, prompt and success rule
     sim experts --task NAME         the scripted expert's success rate over seeded episodes
     sim human-demo --task NAME      a synthetic human demo: (T, 21, 3) .npy + scene sidecar
+    sim replay --task NAME|all      a synthetic human demo retargeted and replayed open loop
     sim dataset --episodes N        the robot pre-training dataset (docs/dataset.md)
     sim render --task NAME          an image strip (and an mp4, if a writer exists) of a rollout
 
@@ -66,6 +67,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no capture imperfections and no random jitters (HumanDemoParams.clean()), before --set")
     _json_flag(h)
     h.set_defaults(func=run_human_demo)
+
+    rp = simsub.add_parser("replay", help="replay a synthetic human demo open loop (kinematic retargeting)",
+                           description="Synthesize the task's human demo in its nominal scene ('human' stream), "
+                           "retarget it with the matching tool offset (the human's grasp point) and replay it open "
+                           "loop: the arm starts at the IK of the first pose and tracks the demo one frame per "
+                           "15 Hz step (demodiffusion_core.sim.replay). Prints success and TCP tracking errors.")
+    rp.add_argument("--task", required=True, help="task name, or 'all'")
+    rp.add_argument("--seed", type=int, default=0, help="demo seed, 'human' stream; also the 'eval' layout seed "
+                    "with --placement-noise (default 0)")
+    capture = rp.add_mutually_exclusive_group()
+    capture.add_argument("--clean", dest="clean", action="store_true", default=True,
+                         help="perfect capture, no jitter: HumanDemoParams().clean() (the default)")
+    capture.add_argument("--default-noise", dest="clean", action="store_false",
+                         help="the default human: tracking noise, glitches, dropouts, time warp, grasp jitter")
+    rp.add_argument("--placement-noise", type=float, default=0.0, metavar="M",
+                    help="replay in a layout drawn around the nominal one ('eval' stream, no distractors) with "
+                    "placement spread M / 0.05, so 0.05 = the evaluation region (+-5 cm); default 0: the nominal scene")
+    _json_flag(rp)
+    rp.set_defaults(func=run_replay)
 
     d = simsub.add_parser("dataset", help="generate the robot pre-training dataset",
                           description="Run the scripted experts in widely drawn scenes (all tasks, 'train' stream, "
@@ -296,6 +316,52 @@ def _human_demo(r: dict) -> str:
     return (f"{r['task']}: {r['frames']} frames at {r['rate_hz']:g} Hz, {r['invalid_keypoints']} invalid keypoints\n"
             f"wrote {r['out']} and {r['scene']}\n"
             f"retarget it with: demodiffusion retarget {r['out']} --tool-offset {x:g} {y:g} {z:g}")
+
+
+# ---------------------------------------------------------------------------- replay
+
+#: `--placement-noise` metres that make placement spread 1 (the evaluation region).
+PLACEMENT_NOISE_PER_SPREAD = 0.05
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from demodiffusion_core.sim.human import HumanDemoParams
+    from demodiffusion_core.sim.replay import replay_report
+    from demodiffusion_core.sim.tasks import TASK_CLASSES
+
+    names = list(TASK_CLASSES) if args.task == "all" else [_task(args.task).name]
+    _non_negative("seed", args.seed)
+    if not (np.isfinite(args.placement_noise) and args.placement_noise >= 0):
+        raise ValidationError(f"--placement-noise: {args.placement_noise}, expected metres >= 0")
+    params = HumanDemoParams().clean() if args.clean else HumanDemoParams()
+    spread = args.placement_noise / PLACEMENT_NOISE_PER_SPREAD
+    start = time.perf_counter()
+    rows = replay_report(names, [args.seed], params, placement_spread=spread)
+    results = [{
+        "task": r["task"], "success": r["success"], "steps": r["steps"],
+        "max_tracking_error_mm": r["max_tracking_error_mm"], "median_tracking_error_mm": r["median_tracking_error_mm"],
+        "start_error_mm": r["start_error_mm"], "final_object_state": r["final_object_state"],
+        "diagnostics": r["diagnostics"], "unreachable_frames": len(r["retarget"]["unreachable_frames"]),
+        "tool_offset_m": r["tool_offset_m"],
+    } for r in rows]
+    result = {
+        "seed": args.seed, "clean": bool(args.clean), "placement_noise_m": float(args.placement_noise),
+        "placement_spread": spread, "results": results,
+        "success_rate": float(np.mean([r["success"] for r in results])),
+        "seconds": time.perf_counter() - start,
+    }
+    emit(result, args.json, _human_replay)
+    return 0
+
+
+def _human_replay(r: dict) -> str:
+    scene = "nominal scene" if r["placement_noise_m"] == 0 else f"placement noise {r['placement_noise_m']:g} m"
+    lines = [f"open-loop replay, seed {r['seed']}, {'clean capture' if r['clean'] else 'default human noise'}, {scene}"]
+    for t in r["results"]:
+        lines.append(f"  {t['task']:18s} {'success' if t['success'] else 'FAILED ':7s} {t['steps']:4d} steps  "
+                     f"TCP error median {t['median_tracking_error_mm']:5.1f} mm, max {t['max_tracking_error_mm']:5.1f} mm")
+    lines.append(f"success {100 * r['success_rate']:.0f}% in {r['seconds']:.1f} s")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- dataset

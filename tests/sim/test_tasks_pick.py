@@ -12,8 +12,8 @@ import pytest
 # Import the sim modules before anything imports mujoco: they select headless EGL.
 from demodiffusion_core.sim.expert import run_plan
 from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Layout, Placement, TaskEnv
-from demodiffusion_core.sim.tasks.banana_on_plate import BANANA, PLATE, BananaOnPlate
-from demodiffusion_core.sim.tasks.bowl_on_stove import BOWL, STOVE, BowlOnStove
+from demodiffusion_core.sim.tasks.banana_on_plate import BANANA, BananaOnPlate
+from demodiffusion_core.sim.tasks.bowl_on_stove import BOWL, BowlOnStove
 from demodiffusion_core.sim.tasks.pick_bear import BEAR, PickBear
 
 import mujoco  # noqa: E402  (after the sim modules, see above)

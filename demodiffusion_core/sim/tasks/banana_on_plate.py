@@ -30,10 +30,19 @@ from typing import ClassVar, Sequence
 import mujoco
 import numpy as np
 
-from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
-from demodiffusion_core.sim.scene import PANDA_BODY_PREFIX, SceneAddition, SceneConfig
+from demodiffusion_core.sim.scene import SceneAddition, SceneConfig
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
+from demodiffusion_core.sim.tasks.common import (
+    body_yaw,
+    check_layout_objects,
+    check_sampling_args,
+    place_xy,
+    rigid_object_state,
+    top_down_pose,
+    touches_robot,
+    yaw_quat,
+)
 
 BANANA = "banana"
 PLATE = "plate"
@@ -88,57 +97,6 @@ class PlateGeometry:
     thickness: float = 0.012
     mass: float = 0.30
     friction: tuple[float, float, float] = (1.0, 0.01, 0.0001)
-
-
-def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a turn by `yaw` about z."""
-    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
-
-
-def top_down_pose(pos: np.ndarray, yaw: float) -> np.ndarray:
-    """TCP pose pointing down (TCP z = -world z) with its x axis at `yaw` about world z.
-
-    The fingers close along the TCP y axis. A two-finger grasp is symmetric under a
-    half turn, so the yaw is wrapped to [-pi/2, pi/2), nearest the ready posture.
-    """
-    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
-    pose[:3, 3] = pos
-    return pose
-
-
-def body_yaw(pose: np.ndarray) -> float:
-    """Heading of a (4, 4) pose's x axis about world z."""
-    return float(np.arctan2(pose[1, 0], pose[0, 0]))
-
-
-def touches_robot(env: TaskEnv, body: str) -> bool:
-    """Whether any geom of `body` is in contact with a robot geom (is it held or pushed?)."""
-    model, data = env.model, env.data
-    target = model.body(body).id
-    for contact in data.contact[: data.ncon]:
-        b1, b2 = model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]
-        if target in (b1, b2):
-            other = b2 if b1 == target else b1
-            if model.body(other).name.startswith(PANDA_BODY_PREFIX):
-                return True
-    return False
-
-
-def check_sampling_args(spread: float, distractors: int) -> None:
-    if not (np.isfinite(spread) and spread >= 0):
-        raise ValidationError(f"spread: {spread}, expected a finite number >= 0")
-    if isinstance(distractors, bool) or not isinstance(distractors, (int, np.integer)) or distractors < 0:
-        raise ValidationError(f"distractors: {distractors!r}, expected a whole number >= 0")
-
-
-def check_layout_objects(layout: Layout, expected: Sequence[str], task: str) -> None:
-    """Raise ValidationError unless the layout places exactly the task's objects."""
-    names = [p.name for p in layout.objects]
-    if sorted(names) != sorted(expected):
-        raise ValidationError(f"layout.objects: {names}, expected exactly {list(expected)} for task {task!r}")
 
 
 def _segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
@@ -209,8 +167,7 @@ class BananaOnPlate(Task):
         return Layout(objects, sample_distractors(rng, distractors, avoid))
 
     def _banana_points(self, xy: np.ndarray, yaw: float) -> np.ndarray:
-        c, s = np.cos(yaw), np.sin(yaw)
-        return xy + self.banana.endpoints() @ np.array([[c, s], [-s, c]])
+        return place_xy(self.banana.endpoints(), xy, yaw)
 
     def _gap(self, banana_xy: np.ndarray, yaw: float, plate_xy: np.ndarray) -> float:
         """Edge-to-edge xy distance between the banana (its capsules) and the plate."""
@@ -254,8 +211,7 @@ class BananaOnPlate(Task):
         return pose[:3, 3] + pose[:3, 2] * self.plate.thickness
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
-        pos = env.body_pose(BANANA)[:3, 3]
-        return np.concatenate([pos, env.body_quat_wxyz(BANANA), self.plate_top_centre(env), [0.0]])
+        return rigid_object_state(env, BANANA, self.plate_top_centre(env))
 
     def is_success(self, env: TaskEnv) -> bool:
         banana = env.body_pose(BANANA)[:3, 3]

@@ -34,9 +34,11 @@ import numpy as np
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
-from demodiffusion_core.sim.tasks.banana_on_plate import (
+from demodiffusion_core.sim.tasks.common import (
     check_layout_objects,
     check_sampling_args,
+    rectangle_corners,
+    rigid_object_state,
     top_down_pose,
     touches_robot,
     yaw_quat,
@@ -169,10 +171,7 @@ class BowlOnStove(Task):
         return Layout(objects, sample_distractors(rng, distractors, self._keep_clear(bowl_xy, stove_xy, stove_yaw), clearance=0.12))
 
     def _stove_corners(self, xy: np.ndarray, yaw: float, inset: float = 0.0) -> np.ndarray:
-        c, s = np.cos(yaw), np.sin(yaw)
-        hx, hy = self.stove.size[0] / 2 - inset, self.stove.size[1] / 2 - inset
-        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-        return xy + local @ np.array([[c, s], [-s, c]])
+        return rectangle_corners(xy, yaw, self.stove.size[0] / 2 - inset, self.stove.size[1] / 2 - inset)
 
     def _gap(self, bowl_xy: np.ndarray, stove_xy: np.ndarray, stove_yaw: float) -> float:
         """Edge-to-edge xy distance between the bowl (a disk) and the stove (a rectangle)."""
@@ -233,8 +232,7 @@ class BowlOnStove(Task):
         return pose[:3, 3] + pose[:3, 2] * self.stove.size[2]
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
-        pos = env.body_pose(BOWL)[:3, 3]
-        return np.concatenate([pos, env.body_quat_wxyz(BOWL), self.stove_top_centre(env), [0.0]])
+        return rigid_object_state(env, BOWL, self.stove_top_centre(env))
 
     def is_success(self, env: TaskEnv) -> bool:
         bowl = env.body_pose(BOWL)

@@ -43,6 +43,14 @@ from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
+from demodiffusion_core.sim.tasks.common import (
+    check_rng,
+    check_spread,
+    hinge_sweep_plan,
+    whole_distractor_count,
+    yaw_matrix,
+    yaw_quat,
+)
 
 LAPTOP = "laptop"
 LID = "laptop_lid"
@@ -95,15 +103,6 @@ class LaptopGeometry:
         return np.array([depth / 2, 0.0, height + self.lid_thickness / 2])
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
-def _yaw_matrix(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def lid_direction(theta: float) -> np.ndarray:
     """(3,) unit direction from the hinge to the lid's top edge, laptop frame."""
     return np.array([-np.cos(theta), 0.0, np.sin(theta)])
@@ -146,22 +145,19 @@ class CloseLaptop(Task):
         return Layout((Placement(LAPTOP, (x, y, 0.0), 0.0),), params=((LID_ANGLE, self.nominal_angle),))
 
     def sample_layout(self, rng: np.random.Generator, *, spread: float = 1.0, distractors: int = 0) -> Layout:
-        if not isinstance(rng, np.random.Generator):
-            raise ValidationError(f"rng: {type(rng).__name__}, expected a numpy.random.Generator")
-        if not (np.isfinite(spread) and spread >= 0):
-            raise ValidationError(f"spread: {spread}, expected a finite number >= 0")
-        if int(distractors) != distractors or distractors < 0:
-            raise ValidationError(f"distractors: {distractors}, expected a whole number >= 0")
+        check_rng(rng)
+        check_spread(spread)
+        count = whole_distractor_count(distractors)
         xy = np.asarray(self.nominal_xy) + rng.uniform(-1.0, 1.0, 2) * self.position_range * spread
         xy = np.clip(xy, [self.reachable_x[0], self.reachable_y[0]], [self.reachable_x[1], self.reachable_y[1]])
         yaw = float(rng.uniform(-1.0, 1.0) * self.yaw_range * spread)
         angle = float(np.clip(self.nominal_angle + rng.uniform(-1.0, 1.0) * self.angle_range * spread, *self.angle_limits))
         laptop = Placement(LAPTOP, (float(xy[0]), float(xy[1]), 0.0), yaw)
-        return Layout((laptop,), sample_distractors(rng, int(distractors), self._keep_clear(laptop)), ((LID_ANGLE, angle),))
+        return Layout((laptop,), sample_distractors(rng, count, self._keep_clear(laptop)), ((LID_ANGLE, angle),))
 
     def _keep_clear(self, laptop: Placement) -> list[tuple[float, float]]:
         """(x, y) points distractors keep 15 cm from: the base, the lid's sweep, the approach."""
-        rot = _yaw_matrix(laptop.yaw)[:2, :2]
+        rot = yaw_matrix(laptop.yaw)[:2, :2]
         local = [(0.0, 0.0), (0.0, 0.10), (0.0, -0.10), (0.12, 0.0), (0.12, 0.10), (0.12, -0.10), (-0.14, 0.0)]
         return [tuple(np.asarray(laptop.pos[:2]) + rot @ np.asarray(p)) for p in local]
 
@@ -177,7 +173,7 @@ class CloseLaptop(Task):
         def add(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             depth, width, height = g.base_size
             pos = [laptop.pos[0], laptop.pos[1], config.table.top_z + laptop.pos[2]]
-            base = spec.worldbody.add_body(name=LAPTOP, pos=pos, quat=_yaw_quat(laptop.yaw))
+            base = spec.worldbody.add_body(name=LAPTOP, pos=pos, quat=list(yaw_quat(laptop.yaw)))
             base.add_geom(
                 name=f"{LAPTOP}_base", type=mujoco.mjtGeom.mjGEOM_BOX, size=[depth / 2, width / 2, height / 2],
                 pos=[0.0, 0.0, height / 2], rgba=[0.25, 0.25, 0.28, 1.0],
@@ -266,20 +262,12 @@ class CloseLaptop(Task):
 
     def expert_plan(self, env: TaskEnv) -> list[Keyframe]:
         frame = self.laptop_frame(env)
-        theta0 = self.lid_angle(env)
-        start = self.contact_tcp(frame, theta0, self.approach_gap)
-        above = start.copy()
-        above[2, 3] += self.approach_height
-        plan = [
-            Keyframe(above, 1.0, 2.5),
-            Keyframe(start, 1.0, 1.2),
-            Keyframe(self.contact_tcp(frame, theta0, -self.press_depth), 1.0, 0.6),
-        ]
         end_angle = float(np.radians(1.0))
-        steps = max(1, int(np.ceil((theta0 - end_angle) / np.radians(20.0))))
-        for theta in np.linspace(theta0, end_angle, steps + 1)[1:]:
-            duration = max(0.3, (theta0 - end_angle) / steps / self.sweep_speed)
-            plan.append(Keyframe(self.contact_tcp(frame, float(theta), -self.press_depth), 1.0, duration))
+        plan = hinge_sweep_plan(
+            lambda theta, gap: self.contact_tcp(frame, theta, gap), self.lid_angle(env), end_angle,
+            approach_gap=self.approach_gap, approach_height=self.approach_height,
+            press_depth=self.press_depth, sweep_speed=self.sweep_speed,
+        )
         plan.append(Keyframe(self.contact_tcp(frame, end_angle, -self.press_depth), 1.0, 0.5))
         lift = plan[-1].tcp_pose.copy()
         lift[2, 3] += 0.10

@@ -57,6 +57,14 @@ from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
+from demodiffusion_core.sim.tasks.common import (
+    check_rng,
+    check_spread,
+    hinge_sweep_plan,
+    whole_distractor_count,
+    yaw_matrix,
+    yaw_quat,
+)
 
 MICROWAVE = "microwave"
 DOOR = "microwave_door"
@@ -127,15 +135,6 @@ class MicrowaveGeometry:
         return float(np.arcsin(HANDLE_GAP / self.handle_radius))
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
-def _yaw_matrix(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def door_direction(beta: float) -> np.ndarray:
     """(3,) unit direction from the hinge to the door's free edge, microwave frame."""
     return np.array([-np.sin(beta), -np.cos(beta), 0.0])
@@ -181,19 +180,16 @@ class CloseMicrowave(Task):
         return Layout((Placement(MICROWAVE, (x, y, 0.0), self.nominal_yaw),), params=((DOOR_ANGLE, self.nominal_angle),))
 
     def sample_layout(self, rng: np.random.Generator, *, spread: float = 1.0, distractors: int = 0) -> Layout:
-        if not isinstance(rng, np.random.Generator):
-            raise ValidationError(f"rng: {type(rng).__name__}, expected a numpy.random.Generator")
-        if not (np.isfinite(spread) and spread >= 0):
-            raise ValidationError(f"spread: {spread}, expected a finite number >= 0")
-        if int(distractors) != distractors or distractors < 0:
-            raise ValidationError(f"distractors: {distractors}, expected a whole number >= 0")
+        check_rng(rng)
+        check_spread(spread)
+        count = whole_distractor_count(distractors)
         xy = np.asarray(self.nominal_xy) + rng.uniform(-1.0, 1.0, 2) * self.position_range * spread
         xy = np.clip(xy, [self.reachable_x[0], self.reachable_y[0]], [self.reachable_x[1], self.reachable_y[1]])
         yaw = float(self.nominal_yaw + rng.uniform(-1.0, 1.0) * self.yaw_range * spread)
         angle = float(np.clip(self.nominal_angle + rng.uniform(-1.0, 1.0) * self.angle_range * spread, *self.angle_limits))
         microwave = Placement(MICROWAVE, (float(xy[0]), float(xy[1]), 0.0), yaw)
         keep_clear = self._keep_clear(microwave, angle)
-        return Layout((microwave,), sample_distractors(rng, int(distractors), keep_clear), ((DOOR_ANGLE, angle),))
+        return Layout((microwave,), sample_distractors(rng, count, keep_clear), ((DOOR_ANGLE, angle),))
 
     def _keep_clear(self, microwave: Placement, angle: float) -> list[tuple[float, float]]:
         """(x, y) points distractors keep 15 cm from: the body, the door's swing, the approach."""
@@ -204,7 +200,7 @@ class CloseMicrowave(Task):
             for s in (0.1, 0.2):
                 local.append(hinge + s * door_direction(beta)[:2])
         local.append(hinge + 0.13 * door_direction(angle)[:2] + 0.06 * door_outer_normal(angle)[:2])
-        rot = _yaw_matrix(microwave.yaw)[:2, :2]
+        rot = yaw_matrix(microwave.yaw)[:2, :2]
         return [tuple(np.asarray(microwave.pos[:2]) + rot @ p) for p in local]
 
     # ------------------------------------------------------------------ scene
@@ -220,7 +216,7 @@ class CloseMicrowave(Task):
             depth, width, height = g.body_size
             t = g.wall
             pos = [microwave.pos[0], microwave.pos[1], config.table.top_z + microwave.pos[2]]
-            body = spec.worldbody.add_body(name=MICROWAVE, pos=pos, quat=_yaw_quat(microwave.yaw))
+            body = spec.worldbody.add_body(name=MICROWAVE, pos=pos, quat=list(yaw_quat(microwave.yaw)))
             shell = [0.85, 0.85, 0.82, 1.0]
             box = mujoco.mjtGeom.mjGEOM_BOX
             inner_h = height / 2 - t
@@ -330,20 +326,12 @@ class CloseMicrowave(Task):
 
     def expert_plan(self, env: TaskEnv) -> list[Keyframe]:
         frame = self.microwave_frame(env)
-        beta0 = self.door_angle(env)
-        start = self.contact_tcp(frame, beta0, self.approach_gap)
-        above = start.copy()
-        above[2, 3] += self.approach_height
-        plan = [
-            Keyframe(above, 1.0, 2.5),
-            Keyframe(start, 1.0, 1.2),
-            Keyframe(self.contact_tcp(frame, beta0, -self.press_depth), 1.0, 0.6),
-        ]
         end_angle = float(np.radians(-1.0))
-        steps = max(1, int(np.ceil((beta0 - end_angle) / np.radians(20.0))))
-        for beta in np.linspace(beta0, end_angle, steps + 1)[1:]:
-            duration = max(0.3, (beta0 - end_angle) / steps / self.sweep_speed)
-            plan.append(Keyframe(self.contact_tcp(frame, float(beta), -self.press_depth), 1.0, duration))
+        plan = hinge_sweep_plan(
+            lambda beta, gap: self.contact_tcp(frame, beta, gap), self.door_angle(env), end_angle,
+            approach_gap=self.approach_gap, approach_height=self.approach_height,
+            press_depth=self.press_depth, sweep_speed=self.sweep_speed,
+        )
         plan.append(Keyframe(plan[-1].tcp_pose, 1.0, 0.5))
         back = plan[-1].tcp_pose.copy()
         back[:3, 3] += 0.06 * (frame[:3, :3] @ door_outer_normal(0.0)) + np.array([0.0, 0.0, 0.04])

@@ -26,14 +26,20 @@ from typing import ClassVar, Sequence
 import mujoco
 import numpy as np
 
-from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig, add_free_box
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
+from demodiffusion_core.sim.tasks.common import (
+    RIGHT,
+    check_layout_objects,
+    check_sampling_args,
+    placement_position,
+    rigid_object_state,
+    top_down_pose,
+    yaw_quat,
+)
 
 BASKET = "basket"
-#: The robot's right in the world (= robot base) frame.
-RIGHT = np.array([0.0, -1.0, 0.0])
 #: ((x range), (y range)) where distractors may stand, metres: wider than the
 #: distractor module's default, because this task keeps a whole path clear.
 DISTRACTOR_REGION = ((0.30, 0.75), (-0.50, 0.50))
@@ -90,40 +96,8 @@ class BasketGeometry:
         ]
 
 
-def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
-
-
-def _top_down_pose(pos: np.ndarray, yaw: float) -> np.ndarray:
-    """TCP pose pointing down (z = -world z) with its x axis at `yaw` about world z.
-
-    The fingers close along the TCP y axis. A two-finger grasp is symmetric under a
-    half turn, so the yaw is wrapped to [-pi/2, pi/2), nearest the ready posture.
-    """
-    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
-    pose[:3, 3] = pos
-    return pose
-
-
 #: Largest placement spread accepted: beyond it the region leaves the arm's reach.
 MAX_SPREAD = 4.0
-
-
-def _check_sampling_args(spread: float, distractors: int) -> None:
-    if not (np.isfinite(spread) and 0 <= spread <= MAX_SPREAD):
-        raise ValidationError(f"spread: {spread}, expected a number in [0, {MAX_SPREAD}]")
-    if isinstance(distractors, bool) or not isinstance(distractors, (int, np.integer)) or distractors < 0:
-        raise ValidationError(f"distractors: {distractors!r}, expected a whole number >= 0")
-
-
-def _check_layout_objects(layout: Layout, expected: Sequence[str], task: str) -> None:
-    """Raise ValidationError unless the layout places exactly the task's objects."""
-    names = [p.name for p in layout.objects]
-    if sorted(names) != sorted(expected):
-        raise ValidationError(f"layout.objects: {names}, expected exactly {list(expected)} for task {task!r}")
 
 
 class DragBasket(Task):
@@ -161,7 +135,7 @@ class DragBasket(Task):
         return Layout((Placement(BASKET, (*self.nominal_xy, 0.0), 0.0),))
 
     def sample_layout(self, rng: np.random.Generator, *, spread: float = 1.0, distractors: int = 0) -> Layout:
-        _check_sampling_args(spread, distractors)
+        check_sampling_args(spread, distractors, max_spread=MAX_SPREAD)
         xy = np.asarray(self.nominal_xy) + rng.uniform(-1.0, 1.0, 2) * self.region_half * spread
         yaw = float(rng.uniform(-1.0, 1.0) * self.yaw_half * spread)
         basket = Placement(BASKET, (float(xy[0]), float(xy[1]), 0.0), yaw)
@@ -180,7 +154,7 @@ class DragBasket(Task):
         return [(float(x), float(y)) for x in xs for y in ys]
 
     def additions(self, layout: Layout) -> Sequence[SceneAddition]:
-        _check_layout_objects(layout, (BASKET,), self.name)
+        check_layout_objects(layout, (BASKET,), self.name)
         placement = layout.placement(BASKET)
         geometry = self.geometry
 
@@ -192,7 +166,7 @@ class DragBasket(Task):
             rgba = (0.80, 0.62, 0.35, 1.0)
             body = add_free_box(
                 spec, BASKET, (g.length, g.width, g.plate), pos, mass=density * volumes[0],
-                quat_wxyz=_yaw_quat(placement.yaw), rgba=rgba, friction=g.plate_friction, condim=config.contact_condim,
+                quat_wxyz=yaw_quat(placement.yaw), rgba=rgba, friction=g.plate_friction, condim=config.contact_condim,
             )
             plate = body.geoms[0]
             plate.pos = [0.0, 0.0, g.plate / 2]  # body origin at the bottom centre
@@ -209,16 +183,14 @@ class DragBasket(Task):
 
     def start_position(self, env: TaskEnv) -> np.ndarray:
         """(3,) the basket's body origin at the start of the episode, world frame."""
-        p = env.layout.placement(BASKET).pos
-        return np.array([p[0], p[1], env.scene_config.table.top_z + p[2]])
+        return placement_position(env, BASKET)
 
     def goal_position(self, env: TaskEnv) -> np.ndarray:
         """(3,) where the expert drags the basket: `drag_distance` to the right of its start."""
         return self.start_position(env) + self.drag_distance * RIGHT
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
-        pos = env.body_pose(BASKET)[:3, 3]
-        return np.concatenate([pos, env.body_quat_wxyz(BASKET), self.goal_position(env), [0.0]])
+        return rigid_object_state(env, BASKET, self.goal_position(env))
 
     def is_success(self, env: TaskEnv) -> bool:
         pose = env.body_pose(BASKET)
@@ -242,7 +214,7 @@ class DragBasket(Task):
         top = origin + rot @ (centre + np.array([0.0, 0.0, size[2] / 2]))
         along = rot @ (np.array([1.0, 0.0, 0.0]) if abs(normal[1]) > 0.5 else np.array([0.0, 1.0, 0.0]))
         yaw = float(np.arctan2(along[1], along[0]))
-        return _top_down_pose(top - np.array([0.0, 0.0, self.geometry.grip_depth]), yaw)
+        return top_down_pose(top - np.array([0.0, 0.0, self.geometry.grip_depth]), yaw)
 
     def expert_plan(self, env: TaskEnv) -> list[Keyframe]:
         grasp = self.grasp_pose(env)

@@ -36,6 +36,18 @@ from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig, add_free_box
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
+from demodiffusion_core.sim.tasks.common import (
+    body_yaw,
+    check_layout_objects,
+    check_sampling_args,
+    grid_points,
+    placement_position,
+    rectangle_corners,
+    rigid_object_state,
+    top_down_pose,
+    yaw_matrix,
+    yaw_quat,
+)
 
 IRON = "iron"
 CURTAIN = "curtain"
@@ -43,8 +55,6 @@ CURTAIN = "curtain"
 #: scene carries, so it collides with nothing. (A geom with no bits at all would be
 #: dropped at compile time: the URDF import sets the compiler's `discardvisual`.)
 CURTAIN_COLLISION_BIT = 2
-#: The robot's right in the world (= robot base) frame.
-RIGHT = np.array([0.0, -1.0, 0.0])
 #: ((x range), (y range)) where distractors may stand, metres: wider than the
 #: distractor module's default, because this task keeps a whole path clear.
 DISTRACTOR_REGION = ((0.30, 0.75), (-0.50, 0.50))
@@ -109,40 +119,8 @@ def rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
-def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
-
-
-def _top_down_pose(pos: np.ndarray, yaw: float) -> np.ndarray:
-    """TCP pose pointing down (z = -world z) with its x axis at `yaw` about world z.
-
-    The fingers close along the TCP y axis. A two-finger grasp is symmetric under a
-    half turn, so the yaw is wrapped to [-pi/2, pi/2), nearest the ready posture.
-    """
-    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
-    pose[:3, 3] = pos
-    return pose
-
-
 #: Largest placement spread accepted: beyond it the region leaves the arm's reach.
 MAX_SPREAD = 4.0
-
-
-def _check_sampling_args(spread: float, distractors: int) -> None:
-    if not (np.isfinite(spread) and 0 <= spread <= MAX_SPREAD):
-        raise ValidationError(f"spread: {spread}, expected a number in [0, {MAX_SPREAD}]")
-    if isinstance(distractors, bool) or not isinstance(distractors, (int, np.integer)) or distractors < 0:
-        raise ValidationError(f"distractors: {distractors!r}, expected a whole number >= 0")
-
-
-def _check_layout_objects(layout: Layout, expected: Sequence[str], task: str) -> None:
-    """Raise ValidationError unless the layout places exactly the task's objects."""
-    names = [p.name for p in layout.objects]
-    if sorted(names) != sorted(expected):
-        raise ValidationError(f"layout.objects: {names}, expected exactly {list(expected)} for task {task!r}")
 
 
 class IronRight(Task):
@@ -187,7 +165,7 @@ class IronRight(Task):
         ))
 
     def sample_layout(self, rng: np.random.Generator, *, spread: float = 1.0, distractors: int = 0) -> Layout:
-        _check_sampling_args(spread, distractors)
+        check_sampling_args(spread, distractors, max_spread=MAX_SPREAD)
         for _ in range(100):
             iron_xy = np.asarray(self.nominal_iron_xy) + rng.uniform(-1.0, 1.0, 2) * self.region_half * spread
             yaw = float(rng.uniform(-1.0, 1.0) * self.yaw_half * spread)
@@ -204,17 +182,13 @@ class IronRight(Task):
 
     def _grown_footprint(self, iron: Placement, margin: float) -> np.ndarray:
         pose = np.eye(4)
-        c, s = np.cos(iron.yaw), np.sin(iron.yaw)
-        pose[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        pose[:3, :3] = yaw_matrix(iron.yaw)
         pose[:3, 3] = iron.pos
         return self.geometry.footprint(pose, margin)
 
     def _curtain_corners(self, curtain: Placement) -> np.ndarray:
-        cx, cy = curtain.pos[:2]
-        hx, hy = self.curtain_size[0] / 2, self.curtain_size[1] / 2
-        c, s = np.cos(curtain.yaw), np.sin(curtain.yaw)
-        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-        return local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+        half_x, half_y = self.curtain_size[0] / 2, self.curtain_size[1] / 2
+        return rectangle_corners(np.array(curtain.pos[:2]), curtain.yaw, half_x, half_y)
 
     def _keep_clear(self, iron_xy: np.ndarray, curtain_xy: np.ndarray) -> list[tuple[float, float]]:
         """Points (4 cm grid) covering the iron's path and the curtain: distractors
@@ -222,12 +196,10 @@ class IronRight(Task):
         reach = np.hypot(*self.geometry.base[:2]) / 2
         lo = np.minimum(iron_xy - reach, curtain_xy - np.asarray(self.curtain_size) / 2)
         hi = np.maximum(iron_xy + reach, curtain_xy + np.asarray(self.curtain_size) / 2)
-        xs = np.arange(lo[0], hi[0] + 1e-9, 0.04)
-        ys = np.arange(lo[1], hi[1] + 1e-9, 0.04)
-        return [(float(x), float(y)) for x in xs for y in ys]
+        return grid_points(lo, hi)
 
     def additions(self, layout: Layout) -> Sequence[SceneAddition]:
-        _check_layout_objects(layout, (IRON, CURTAIN), self.name)
+        check_layout_objects(layout, (IRON, CURTAIN), self.name)
         iron = layout.placement(IRON)
         curtain = layout.placement(CURTAIN)
         g = self.geometry
@@ -237,7 +209,7 @@ class IronRight(Task):
             thickness = 0.001
             body = spec.worldbody.add_body(
                 name=CURTAIN, pos=[curtain.pos[0], curtain.pos[1], config.table.top_z + curtain.pos[2]],
-                quat=list(_yaw_quat(curtain.yaw)),
+                quat=list(yaw_quat(curtain.yaw)),
             )
             body.add_geom(
                 name=f"{CURTAIN}_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -248,7 +220,7 @@ class IronRight(Task):
         def add_iron(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             pos = (iron.pos[0], iron.pos[1], config.table.top_z + iron.pos[2])
             body = add_free_box(
-                spec, IRON, g.base, pos, mass=g.base_mass, quat_wxyz=_yaw_quat(iron.yaw),
+                spec, IRON, g.base, pos, mass=g.base_mass, quat_wxyz=yaw_quat(iron.yaw),
                 rgba=(0.85, 0.15, 0.2, 1.0), friction=g.soleplate_friction, condim=config.contact_condim,
             )
             sole = body.geoms[0]
@@ -265,12 +237,10 @@ class IronRight(Task):
 
     def goal_position(self, env: TaskEnv) -> np.ndarray:
         """(3,) the curtain's centre at the table surface, world frame."""
-        p = env.layout.placement(CURTAIN).pos
-        return np.array([p[0], p[1], env.scene_config.table.top_z + p[2]])
+        return placement_position(env, CURTAIN)
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
-        pos = env.body_pose(IRON)[:3, 3]
-        return np.concatenate([pos, env.body_quat_wxyz(IRON), self.goal_position(env), [0.0]])
+        return rigid_object_state(env, IRON, self.goal_position(env))
 
     def on_curtain(self, env: TaskEnv) -> bool:
         """Whether the soleplate's footprint overlaps the curtain patch (in x, y)."""
@@ -294,8 +264,8 @@ class IronRight(Task):
         """
         pose = env.body_pose(IRON)
         grip = pose[:3, 3] + pose[:3, :3] @ np.array([0.0, 0.0, self.geometry.grasp_z])
-        yaw = float(np.arctan2(pose[1, 0], pose[0, 0]))
-        return _top_down_pose(grip, yaw)
+        yaw = body_yaw(pose)
+        return top_down_pose(grip, yaw)
 
     def expert_plan(self, env: TaskEnv) -> list[Keyframe]:
         grasp = self.grasp_pose(env)

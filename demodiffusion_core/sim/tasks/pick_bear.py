@@ -35,10 +35,12 @@ import numpy as np
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
-from demodiffusion_core.sim.tasks.banana_on_plate import (
+from demodiffusion_core.sim.tasks.common import (
     body_yaw,
     check_layout_objects,
     check_sampling_args,
+    placement_position,
+    rigid_object_state,
     yaw_quat,
 )
 
@@ -175,13 +177,12 @@ class PickBear(Task):
     # ------------------------------------------------------------------ state
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
-        pos = env.body_pose(BEAR)[:3, 3]
         goal = self.start_position(env) + np.array([0.0, 0.0, self.lift])
-        return np.concatenate([pos, env.body_quat_wxyz(BEAR), goal, [0.0]])
+        return rigid_object_state(env, BEAR, goal)
 
     def start_position(self, env: TaskEnv) -> np.ndarray:
-        p = env.layout.placement(BEAR).pos
-        return np.array([p[0], p[1], env.scene_config.table.top_z + p[2]])
+        """(3,) the bear's body origin at the start of the episode, world frame."""
+        return placement_position(env, BEAR)
 
     def lowest_point(self, env: TaskEnv) -> float:
         """World z of the bear's lowest surface point (over its colliding geoms)."""

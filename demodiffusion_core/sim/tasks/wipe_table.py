@@ -34,14 +34,21 @@ from typing import ClassVar, Sequence
 import mujoco
 import numpy as np
 
-from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig, add_free_box
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
+from demodiffusion_core.sim.tasks.common import (
+    body_yaw,
+    check_layout_objects,
+    check_sampling_args,
+    grid_points,
+    placement_position,
+    rigid_object_state,
+    top_down_pose,
+    yaw_quat,
+)
 
 TISSUE = "tissue"
-#: The robot's right in the world (= robot base) frame.
-RIGHT = np.array([0.0, -1.0, 0.0])
 #: ((x range), (y range)) where distractors may stand, metres: wider than the
 #: distractor module's default, because this task keeps a whole path clear.
 DISTRACTOR_REGION = ((0.30, 0.75), (-0.50, 0.50))
@@ -66,40 +73,8 @@ class TissueGeometry:
     friction: tuple[float, float, float] = (1.0, 0.01, 0.0001)
 
 
-def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
-
-
-def _top_down_pose(pos: np.ndarray, yaw: float) -> np.ndarray:
-    """TCP pose pointing down (z = -world z) with its x axis at `yaw` about world z.
-
-    The fingers close along the TCP y axis. A two-finger grasp is symmetric under a
-    half turn, so the yaw is wrapped to [-pi/2, pi/2), nearest the ready posture.
-    """
-    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
-    pose[:3, 3] = pos
-    return pose
-
-
 #: Largest placement spread accepted: beyond it the region leaves the arm's reach.
 MAX_SPREAD = 4.0
-
-
-def _check_sampling_args(spread: float, distractors: int) -> None:
-    if not (np.isfinite(spread) and 0 <= spread <= MAX_SPREAD):
-        raise ValidationError(f"spread: {spread}, expected a number in [0, {MAX_SPREAD}]")
-    if isinstance(distractors, bool) or not isinstance(distractors, (int, np.integer)) or distractors < 0:
-        raise ValidationError(f"distractors: {distractors!r}, expected a whole number >= 0")
-
-
-def _check_layout_objects(layout: Layout, expected: Sequence[str], task: str) -> None:
-    """Raise ValidationError unless the layout places exactly the task's objects."""
-    names = [p.name for p in layout.objects]
-    if sorted(names) != sorted(expected):
-        raise ValidationError(f"layout.objects: {names}, expected exactly {list(expected)} for task {task!r}")
 
 
 class WipeTable(Task):
@@ -141,7 +116,7 @@ class WipeTable(Task):
         return Layout((Placement(TISSUE, (*self.nominal_xy, 0.0), 0.0),))
 
     def sample_layout(self, rng: np.random.Generator, *, spread: float = 1.0, distractors: int = 0) -> Layout:
-        _check_sampling_args(spread, distractors)
+        check_sampling_args(spread, distractors, max_spread=MAX_SPREAD)
         xy = np.asarray(self.nominal_xy) + rng.uniform(-1.0, 1.0, 2) * self.region_half * spread
         yaw = float(rng.uniform(-1.0, 1.0) * self.yaw_half * spread)
         tissue = Placement(TISSUE, (float(xy[0]), float(xy[1]), 0.0), yaw)
@@ -156,19 +131,17 @@ class WipeTable(Task):
         reach = np.hypot(*self.geometry.size[:2]) / 2
         end = xy + np.asarray(self.stroke[:2])
         lo, hi = np.minimum(xy, end) - reach, np.maximum(xy, end) + reach
-        xs = np.arange(lo[0], hi[0] + 1e-9, 0.04)
-        ys = np.arange(lo[1], hi[1] + 1e-9, 0.04)
-        return [(float(x), float(y)) for x in xs for y in ys]
+        return grid_points(lo, hi)
 
     def additions(self, layout: Layout) -> Sequence[SceneAddition]:
-        _check_layout_objects(layout, (TISSUE,), self.name)
+        check_layout_objects(layout, (TISSUE,), self.name)
         placement = layout.placement(TISSUE)
         g = self.geometry
 
         def add(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             pos = (placement.pos[0], placement.pos[1], config.table.top_z + placement.pos[2] + g.size[2] / 2)
             body = add_free_box(
-                spec, TISSUE, g.size, pos, mass=g.mass, quat_wxyz=_yaw_quat(placement.yaw),
+                spec, TISSUE, g.size, pos, mass=g.mass, quat_wxyz=yaw_quat(placement.yaw),
                 rgba=(0.97, 0.97, 0.95, 1.0), friction=g.friction, condim=config.contact_condim,
             )
 
@@ -178,16 +151,16 @@ class WipeTable(Task):
 
     def start_position(self, env: TaskEnv) -> np.ndarray:
         """(3,) the tissue's centre (its body origin) at the start of the episode, world frame."""
-        p = env.layout.placement(TISSUE).pos
-        return np.array([p[0], p[1], env.scene_config.table.top_z + p[2] + self.geometry.size[2] / 2])
+        pos = placement_position(env, TISSUE)
+        pos[2] += self.geometry.size[2] / 2
+        return pos
 
     def goal_position(self, env: TaskEnv) -> np.ndarray:
         """(3,) the end of the expert's stroke: 20 cm to the right of the start."""
         return self.start_position(env) + np.asarray(self.stroke)
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
-        pos = env.body_pose(TISSUE)[:3, 3]
-        return np.concatenate([pos, env.body_quat_wxyz(TISSUE), self.goal_position(env), [0.0]])
+        return rigid_object_state(env, TISSUE, self.goal_position(env))
 
     def wiped_distance(self, env: TaskEnv) -> float:
         """In-plane distance (metres) the tissue has moved from its start."""
@@ -210,10 +183,10 @@ class WipeTable(Task):
         """(4, 4) TCP pose pinching the tissue's middle across its short side (its y),
         `pinch_height` above the table."""
         pose = env.body_pose(TISSUE)
-        yaw = float(np.arctan2(pose[1, 0], pose[0, 0]))
+        yaw = body_yaw(pose)
         pos = pose[:3, 3].copy()
         pos[2] = env.scene_config.table.top_z + self.pinch_height
-        return _top_down_pose(pos, yaw)
+        return top_down_pose(pos, yaw)
 
     def expert_plan(self, env: TaskEnv) -> list[Keyframe]:
         grasp = self.grasp_pose(env)

@@ -1,0 +1,64 @@
+"""`demodiffusion eval`: success rates of kinematic, policy and DemoDiffusion in simulation."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from app.output import emit
+from demodiffusion_core.errors import ValidationError
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers, e.g. 0.2,0.4") from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate methods on the simulated tasks (the paper's Tables I/IV)",
+                       description="Run every method through the one closed-loop executor on each task's "
+                       "evaluation scenes and report success per task and method.")
+    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all'")
+    p.add_argument("--methods", default="kinematic,policy,demodiffusion", help="comma-separated methods")
+    p.add_argument("--noise-levels", type=_floats, default=(0.2, 0.4), help="k values for demodiffusion")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per seed group")
+    p.add_argument("--seeds", type=int, default=3, help="number of seed groups")
+    p.add_argument("--seed", type=int, default=0, help="base evaluation seed")
+    p.add_argument("--checkpoint", type=Path, help="policy checkpoint (default: the bundled policy)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--out", type=Path, help="folder for results.json, results.csv, episodes.csv")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from demodiffusion_core.evaluation.harness import EvalConfig, evaluate, write_report
+    from demodiffusion_core.sim.tasks import task_names
+
+    tasks = task_names() if args.tasks == "all" else [t.strip() for t in args.tasks.split(",") if t.strip()]
+    unknown = [t for t in tasks if t not in task_names()]
+    if unknown:
+        raise ValidationError(f"--tasks: unknown {', '.join(unknown)}; expected 'all' or some of {', '.join(task_names())}")
+    config = EvalConfig(
+        tasks=tuple(tasks), methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
+        noise_levels=args.noise_levels, episodes=args.episodes, seeds=args.seeds, base_seed=args.seed,
+        checkpoint=str(args.checkpoint) if args.checkpoint else None, workers=args.workers,
+    )
+    report = evaluate(config)
+    result = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}
+    if args.out:
+        result["files"] = [str(p) for p in write_report(report, args.out)]
+    emit(result, args.json, _table)
+    return 0
+
+
+def _table(r: dict) -> str:
+    lines = [f"{'task':18s} {'method':14s} {'k':>4s} {'success':>8s} {'std':>6s} {'n':>4s}"]
+    for row in r["results"]:
+        lines.append(f"{row['task']:18s} {row['method']:14s} {row['noise_level']:4.2f} "
+                     f"{100 * row['success_rate']:7.1f}% {100 * row['success_std']:5.1f} {row['episodes']:4d}")
+    for avg in r["averages"]:
+        lines.append(f"{'average':18s} {avg['method']:14s} {avg['noise_level']:4.2f} {100 * (avg['success_rate'] or 0):7.1f}%")
+    lines.append(f"time: {r['seconds']:.1f} s")
+    return "\n".join(lines)

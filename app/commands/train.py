@@ -1,0 +1,79 @@
+"""`demodiffusion train` and `demodiffusion policy info`: the pre-trained policy."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from app.output import emit
+from demodiffusion_core.policy.config import CONFIGS, get_config
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the generalist policy on a sim dataset",
+                       description="Train the policy (EMA weights, resumable) and write one checkpoint file.")
+    p.add_argument("--config", default="default", choices=sorted(CONFIGS), help="network and training budget")
+    p.add_argument("--data", required=True, type=Path, help="dataset folder from `demodiffusion sim dataset`")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint to write")
+    p.add_argument("--steps", type=int, help="override the config's number of training steps")
+    p.add_argument("--resume", action="store_true", help="continue from <out>.state if present")
+    p.add_argument("--loss-plot", type=Path, help="also write the loss curve as a PNG")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_train)
+
+    info = sub.add_parser("policy", help="inspect a policy checkpoint").add_subparsers(dest="policy_command", required=True)
+    i = info.add_parser("info", help="config, parameter count, dataset hash and training loss of a checkpoint")
+    i.add_argument("--checkpoint", type=Path, help="checkpoint (default: the bundled policy)")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=run_info)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from demodiffusion_core.policy.train import train
+
+    config = get_config(args.config)
+    if args.steps is not None:
+        config = config.with_(train_steps=args.steps)
+    bar = tqdm(total=config.train_steps, desc=f"train {config.name}", unit="step", file=sys.stderr)
+
+    def progress(step: int, loss: float) -> None:
+        bar.n = step
+        bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+        bar.update(0)
+
+    result = train(config, args.data, args.out, resume=args.resume, progress=progress)
+    bar.close()
+    out = result.to_json()
+    if args.loss_plot:
+        from demodiffusion_core.evaluation.policy_plots import plot_loss_curve
+
+        out["loss_plot"] = str(plot_loss_curve(result.losses, args.loss_plot, title=f"{config.name} ({config.objective})"))
+    emit(out, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from demodiffusion_core.policy.bundled import bundled_checkpoint_path
+    from demodiffusion_core.policy.checkpoint import file_hash, load_policy
+
+    path = args.checkpoint or bundled_checkpoint_path()
+    policy, meta = load_policy(path)
+    losses = meta["train"].get("losses", [])
+    result = {
+        "checkpoint": str(path),
+        "checkpoint_sha256": file_hash(path),
+        "config": meta["config"],
+        "parameters": policy.num_parameters,
+        "dataset_hash": meta["dataset_hash"],
+        "code_version": meta["code_version"],
+        "text_encoder": meta["text_encoder"],
+        "prompts": sorted(meta["prompt_embeddings"]),
+        "train_steps": meta["train"].get("steps"),
+        "train_seconds": meta["train"].get("seconds"),
+        "initial_loss": losses[0][1] if losses else None,
+        "final_loss": losses[-1][1] if losses else None,
+    }
+    emit(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items() if k != "config"))
+    return 0

@@ -1,0 +1,217 @@
+"""Evaluation in simulation, in the shape of the paper's Tables I and IV.
+
+Protocol (identical across methods):
+- one synthetic human demo per task, recorded in the task's nominal scene with the
+  default human and capture model ("human" seed stream, seed 0), retargeted with the
+  tool offset of the human's nominal grasp point;
+- evaluation episodes place the objects at random within the task's evaluation region
+  (spread 1, the paper's taped area) with 2 distractors, from the "eval" seed stream;
+  episode e of seed group s uses eval seed `base_seed + 1000 s + e`, the same scene for
+  every method;
+- every method runs through the one executor (`demodiffusion_core.rollout.execute`).
+
+Success rates are reported per task and method, as the mean and standard deviation
+over seed groups (like the paper's simulation table), plus the average over tasks.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from demodiffusion_core.demo import RobotDemo, retarget_to_robot
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.rollout import ExecutorConfig, execute
+from demodiffusion_core.types import RetargetParams
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Attributes:
+    tasks: task names. methods: subset of kinematic, policy, demodiffusion.
+    noise_levels: k values for demodiffusion. episodes: per seed group.
+    seeds: number of seed groups. base_seed: first eval seed.
+    checkpoint: policy checkpoint path (None: the bundled policy).
+    distractors, spread: evaluation scene randomization. workers: processes.
+    """
+
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...] = ("kinematic", "policy", "demodiffusion")
+    noise_levels: tuple[float, ...] = (0.2, 0.4)
+    episodes: int = 10
+    seeds: int = 3
+    base_seed: int = 0
+    checkpoint: str | None = None
+    distractors: int = 2
+    spread: float = 1.0
+    workers: int = 2
+    open_loop: int = 8
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1 or self.seeds < 1:
+            raise ValidationError(f"episodes {self.episodes}, seeds {self.seeds}: expected both >= 1")
+        for m in self.methods:
+            if m not in ("kinematic", "policy", "demodiffusion"):
+                raise ValidationError(f"method: {m!r}, expected kinematic, policy or demodiffusion")
+        for k in self.noise_levels:
+            if not 0 < k < 1:
+                raise ValidationError(f"noise level {k}: expected 0 < k < 1 for demodiffusion")
+
+    def settings(self) -> list[tuple[str, float]]:
+        """(method, k) pairs in table order."""
+        out = []
+        for m in self.methods:
+            if m == "kinematic":
+                out.append((m, 0.0))
+            elif m == "policy":
+                out.append((m, 1.0))
+            else:
+                out.extend((m, float(k)) for k in self.noise_levels)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class EvalJob:
+    task: str
+    method: str
+    noise_level: float
+    seed_group: int
+    eval_seed: int
+    demo: RobotDemo
+    checkpoint: str | None
+    distractors: int
+    spread: float
+    open_loop: int
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    task: str
+    method: str
+    noise_level: float
+    seed_group: int
+    eval_seed: int
+    success: bool
+    steps: int
+    seconds: float
+    error: str = ""
+
+
+def task_demo(task_name: str) -> RobotDemo:
+    """The one demonstration of a task: synthesized, then retargeted to the Panda."""
+    from demodiffusion_core.sim.episodes import episode_seed_sequence
+    from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
+    from demodiffusion_core.sim.tasks import make_task
+
+    params = HumanDemoParams()
+    rng = np.random.default_rng(episode_seed_sequence(task_name, 0, "human"))
+    demo = synthesize_demo(make_task(task_name), params, rng)
+    return retarget_to_robot(demo.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))))
+
+
+def run_job(job: EvalJob) -> EpisodeResult:
+    """One evaluation episode (a picklable module-level function for worker processes)."""
+    from demodiffusion_core.sim.episodes import episode_layout
+    from demodiffusion_core.sim.task import TaskEnv
+    from demodiffusion_core.sim.tasks import make_task
+
+    start = time.perf_counter()
+    policy = None
+    try:
+        if job.noise_level > 0:
+            from demodiffusion_core.policy.bundled import bundled_checkpoint_path
+            from demodiffusion_core.policy.checkpoint import load_policy
+
+            import torch
+
+            torch.set_num_threads(1)  # one process per core
+            policy, _ = load_policy(job.checkpoint or bundled_checkpoint_path())
+        task = make_task(job.task)
+        layout = episode_layout(task, job.eval_seed, stream="eval", spread=job.spread, distractors=job.distractors)
+        env = TaskEnv(task, layout)
+        try:
+            config = ExecutorConfig(method=job.method, noise_level=job.noise_level, seed=job.eval_seed,  # type: ignore[arg-type]
+                                    horizon=policy.config.horizon if policy else 10, open_loop=job.open_loop)
+            episode = execute(env, job.demo, config, policy)
+        finally:
+            env.close()
+        return EpisodeResult(job.task, job.method, job.noise_level, job.seed_group, job.eval_seed, episode.success,
+                             episode.steps, time.perf_counter() - start)
+    except Exception as exc:  # one broken episode must not end the evaluation; it counts as a failure
+        return EpisodeResult(job.task, job.method, job.noise_level, job.seed_group, job.eval_seed, False, 0,
+                             time.perf_counter() - start, f"{type(exc).__name__}: {exc}")
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """Rows: one per (task, method, k) with success mean/std over seed groups."""
+
+    rows: tuple[dict, ...]
+    episodes: tuple[EpisodeResult, ...]
+    seconds: float
+    config: EvalConfig = field(repr=False)
+
+    def averages(self) -> list[dict]:
+        """Average success over tasks for each (method, k)."""
+        out = []
+        for method, k in self.config.settings():
+            rates = [r["success_rate"] for r in self.rows if r["method"] == method and r["noise_level"] == k]
+            out.append({"method": method, "noise_level": k, "success_rate": float(np.mean(rates)) if rates else None})
+        return out
+
+
+def summarize(results: list[EpisodeResult], config: EvalConfig, seconds: float) -> EvalReport:
+    rows = []
+    for task in config.tasks:
+        for method, k in config.settings():
+            mine = [r for r in results if r.task == task and r.method == method and r.noise_level == k]
+            per_group = [np.mean([r.success for r in mine if r.seed_group == g]) for g in range(config.seeds)]
+            rows.append({
+                "task": task, "method": method, "noise_level": k, "episodes": len(mine),
+                "success_rate": float(np.mean([r.success for r in mine])),
+                "success_std": float(np.std(per_group)), "errors": sum(bool(r.error) for r in mine),
+            })
+    return EvalReport(tuple(rows), tuple(results), seconds, config)
+
+
+def evaluate(config: EvalConfig, progress: bool = True) -> EvalReport:
+    """Run the whole evaluation on `config.workers` processes."""
+    from demodiffusion_core.sim.episodes import run_many
+
+    start = time.perf_counter()
+    demos = {t: task_demo(t) for t in config.tasks}
+    jobs = [
+        EvalJob(task, method, k, g, config.base_seed + 1000 * g + e, demos[task], config.checkpoint,
+                config.distractors, config.spread, config.open_loop)
+        for task in config.tasks
+        for g in range(config.seeds)
+        for e in range(config.episodes)
+        for method, k in config.settings()
+    ]
+    results = run_many(run_job, jobs, workers=config.workers, progress=progress, description="eval")
+    return summarize(results, config, time.perf_counter() - start)
+
+
+def write_report(report: EvalReport, out_dir: str | Path) -> list[Path]:
+    """results.json, results.csv (one row per task/method/k) and episodes.csv."""
+    import csv
+    import io
+    import json
+
+    from demodiffusion_core.atomic import atomic_write
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}
+    paths = [atomic_write(out / "results.json", lambda f: f.write(json.dumps(payload, indent=2).encode()))]
+    for name, rows in (("results.csv", list(report.rows)), ("episodes.csv", [r.__dict__ for r in report.episodes])):
+        if not rows:
+            continue
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+        paths.append(atomic_write(out / name, lambda f, text=buf.getvalue(): f.write(text.encode())))
+    return paths

@@ -1,0 +1,59 @@
+"""DemoDiffusion: refine a retargeted action chunk with a pre-trained diffusion policy.
+
+Equation (2) of the paper, SDEdit on actions. With k = s*/S the noise level and a the
+retargeted chunk, normalized with the policy's own statistics:
+
+    x_{s*} = sqrt(abar_{s*}) a + sqrt(1 - abar_{s*}) eps       (DDPM/DDIM)
+    x_k    = k eps + (1 - k) a                                (flow matching, t = k)
+
+then only the remaining round(S k) of the S reverse steps run, conditioned on the live
+observation, and the result is denormalized. k = 0 returns the retargeted chunk (the
+kinematic baseline); k = 1 is the base policy exactly. The noising and the reverse
+steps are the policy's own (`DiffusionPolicy.sample`), so no sampling loop is copied.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from demodiffusion_core.checks import check_unit_interval
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.policy import DiffusionPolicy
+
+
+def refine(
+    policy: DiffusionPolicy,
+    obs: np.ndarray,
+    prompt: str | Sequence[str],
+    retargeted: np.ndarray,
+    noise_level: float,
+    generator: torch.Generator | None = None,
+) -> np.ndarray:
+    """Refine retargeted chunk(s) at noise level k.
+
+    Args:
+        policy: the pre-trained policy.
+        obs: (B, n_obs_steps, obs_dim) or (n_obs_steps, obs_dim) observation features.
+        prompt: the task instruction (one, or one per row).
+        retargeted: (B, H, 8) or (H, 8) retargeted DROID actions (rad/s, gripper [0, 1]).
+        noise_level: k = s*/S in [0, 1].
+        generator: torch generator of the noise eps.
+
+    Returns:
+        Refined actions, same shape as `retargeted`.
+    """
+    k = check_unit_interval("noise_level", noise_level)
+    chunk = np.asarray(retargeted, dtype=np.float64)
+    single = chunk.ndim == 2
+    want = (policy.config.horizon, policy.config.action_dim)
+    if chunk.shape[-2:] != want or chunk.ndim not in (2, 3):
+        raise ValidationError(f"retargeted: shape {chunk.shape}, expected (B, {want[0]}, {want[1]}) or {want}")
+    if not np.all(np.isfinite(chunk)):
+        raise ValidationError("retargeted: non-finite values, expected a finite action chunk")
+    if k == 0.0:
+        return chunk.copy()
+    batch = chunk[None] if single else chunk
+    out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator)
+    return out[0] if single else out

@@ -1,0 +1,113 @@
+"""The closed-loop executor: every method through one loop, on the simulated robot."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from demodiffusion_core.demo import retarget_to_robot
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.checkpoint import load_policy
+from demodiffusion_core.policy.config import get_config
+from demodiffusion_core.policy.train import train
+from demodiffusion_core.robot.ik import IKSolver
+from demodiffusion_core.rollout import ExecutorConfig, execute
+from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
+from demodiffusion_core.sim.task import TaskEnv
+from demodiffusion_core.sim.tasks import make_task
+from demodiffusion_core.types import RetargetParams
+from tests.policy.conftest import HashingEncoder, write_dataset
+
+
+@pytest.fixture(scope="module")
+def solver() -> IKSolver:
+    return IKSolver()
+
+
+@pytest.fixture(scope="module")
+def bear(solver):
+    task = make_task("pick_bear")
+    params = HumanDemoParams().clean()
+    human = synthesize_demo(task, params, np.random.default_rng(0))
+    demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))), solver)
+    return task, human, demo
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    import torch
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("rollout")
+    train(get_config("tiny").with_(train_steps=20), write_dataset(root / "d"), root / "p.ckpt", encoder=HashingEncoder())
+    policy, _ = load_policy(root / "p.ckpt")
+    policy._encoder = HashingEncoder()  # the task prompts are not in this toy policy's cache
+    return policy
+
+
+def test_kinematic_replays_a_clean_demo(bear, solver) -> None:
+    task, human, demo = bear
+    env = TaskEnv(task, human.layout)
+    episode = execute(env, demo, ExecutorConfig(method="kinematic"), solver=solver)
+    env.close()
+    assert episode.success
+    assert episode.steps == demo.retargeted.num_frames - 1  # as long as the demo
+    assert all(len(r.executed) <= 8 for r in episode.replans)
+    # kinematic: executed = retargeted chunk (gripper binarized)
+    r = episode.replans[3]
+    np.testing.assert_array_equal(r.refined, r.retargeted)
+    np.testing.assert_array_equal(r.executed[:, :7], r.retargeted[: len(r.executed), :7])
+    assert set(np.unique(r.executed[:, 7])) <= {0.0, 1.0}
+    # the robot starts at the IK of the first retargeted pose
+    np.testing.assert_allclose(episode.tcp_path[0], demo.retargeted.tcp_poses[0, :3, 3], atol=5e-3)
+
+
+def test_zero_tool_offset_fails_the_pick(bear, solver) -> None:
+    """TCP at the human wrist: the fingers close 12 cm short of the bear (the check can fail)."""
+    task, human, _ = bear
+    demo = retarget_to_robot(human.hand, RetargetParams(), solver)
+    env = TaskEnv(task, human.layout)
+    assert not execute(env, demo, ExecutorConfig(method="kinematic"), solver=solver).success
+    env.close()
+
+
+@pytest.mark.parametrize("method, k", [("demodiffusion", 0.4), ("policy", 1.0)])
+def test_policy_methods_run_and_are_deterministic(bear, solver, tiny_policy, method, k) -> None:
+    task, human, demo = bear
+    short = type(demo)(
+        type(demo.retargeted)(demo.retargeted.tcp_poses[:40], demo.retargeted.opening[:40], demo.retargeted.closed[:40],
+                              demo.retargeted.degenerate[:40], demo.retargeted.timestamps[:40], demo.retargeted.rate_hz,
+                              demo.retargeted.params),
+        demo.ik, demo.actions, demo.report,
+    )
+    paths = []
+    for _ in range(2):
+        env = TaskEnv(task, human.layout)
+        episode = execute(env, short, ExecutorConfig(method=method, noise_level=k, seed=3), tiny_policy, solver)
+        env.close()
+        assert episode.steps == 39 and len(episode.replans) == 5
+        assert episode.replans[0].refined.shape == (10, 8)
+        assert not np.allclose(episode.replans[0].refined, episode.replans[0].retargeted)
+        paths.append(episode.tcp_path)
+    np.testing.assert_array_equal(paths[0], paths[1])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(method="teleport"), "method"),
+        (dict(method="demodiffusion", noise_level=0.0), "0 < k < 1"),
+        (dict(method="demodiffusion", noise_level=1.2), "noise_level"),
+        (dict(open_loop=11), "open_loop"),
+    ],
+)
+def test_bad_configs(kwargs, match) -> None:
+    with pytest.raises(ValidationError, match=match):
+        ExecutorConfig(**kwargs)
+
+
+def test_policy_methods_need_a_policy(bear, solver) -> None:
+    task, human, demo = bear
+    env = TaskEnv(task, human.layout)
+    with pytest.raises(ValidationError, match="needs a policy"):
+        execute(env, demo, ExecutorConfig(method="policy"), solver=solver)
+    env.close()
