@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.install-stamp
 DEMO   := demodiffusion_core/data/closelaptop_righthand_3d_keypoints.npy
 OUT    := recordings/closelaptop
 
-.PHONY: install studio test bench clean
+.PHONY: install studio test bench policy clean
 
 $(STAMP): pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,16 @@ test: install
 
 bench: install
 	$(VENV)/bin/demodiffusion bench retarget
+	$(VENV)/bin/demodiffusion bench sim
+	$(VENV)/bin/demodiffusion bench policy
+
+# Reproduce the bundled policy from scratch: the robot dataset (about 10 minutes on
+# 2 cores), then training (about 35-45 minutes). Resumable: run it again after a stop.
+DATASET := recordings/sim-dataset
+policy: install
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 1600 --seed 0 --out $(DATASET)
+	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) --out demodiffusion_core/data/policy-default.ckpt \
+		--loss-plot docs/policy-loss.png --resume
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -8,6 +8,7 @@ import numpy as np
 
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.demo import RobotDemo
+from demodiffusion_core.evaluation.plotting import equal_axes_3d
 from demodiffusion_core.robot.model import JointLimits
 from demodiffusion_core.types import HandTrajectory
 
@@ -34,6 +35,7 @@ def plot_robot_demo(
     if (~ik.reachable).any():
         ax.scatter(*r.tcp_poses[~ik.reachable, :3, 3].T, marker="x", color="k", s=30, label="unreachable")
     ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")
+    equal_axes_3d(ax, r.tcp_poses[:, :3, 3])
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title("paths in the robot base frame")
 

@@ -1,7 +1,6 @@
 """Release import (.npy) and our own .npz format, against the authors' real demo."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np

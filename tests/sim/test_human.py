@@ -12,7 +12,6 @@ from scipy.spatial.transform import Rotation
 
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.retarget.gripper import retarget
-from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.expert import densify
 from demodiffusion_core.sim.human import (
     CHAINS,
@@ -26,52 +25,8 @@ from demodiffusion_core.sim.human import (
     sample_hand_shape,
     synthesize_demo,
 )
-from demodiffusion_core.sim.scene import add_free_box
-from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task
 from demodiffusion_core.types import HandTrajectory, RetargetParams
-
-
-class PickBox(Task):
-    """Test-only task: pick up a 4 cm box (the real tasks live in sim/tasks)."""
-
-    name = "pick_box"
-    prompt = "pick up the box"
-    success_rule = "box above 10 cm"
-
-    def nominal_layout(self):
-        return Layout((Placement("box", (0.5, 0.0, 0.02)),))
-
-    def sample_layout(self, rng, *, spread=1.0, distractors=0):
-        xy = np.array([0.5, 0.0]) + rng.uniform(-0.05, 0.05, 2) * spread
-        return Layout((Placement("box", (xy[0], xy[1], 0.02), rng.uniform(-0.5, 0.5)),),
-                      sample_distractors(rng, distractors, [xy]))
-
-    def additions(self, layout):
-        p = layout.placement("box")
-        quat = (np.cos(p.yaw / 2), 0, 0, np.sin(p.yaw / 2))
-        return [lambda spec, cfg: add_free_box(spec, "box", (0.04, 0.04, 0.04), p.pos, mass=0.05, quat_wxyz=quat)]
-
-    def object_state(self, env):
-        T = env.body_pose("box")
-        return np.concatenate([T[:3, 3], env.body_quat_wxyz("box"), T[:3, 3], [0.0]])
-
-    def is_success(self, env):
-        return env.body_pose("box")[2, 3] > 0.10
-
-    def expert_plan(self, env):
-        T = env.body_pose("box")
-        p = T[:3, 3]
-        yaw = np.arctan2(T[1, 0], T[0, 0])
-        R = np.array([[np.cos(yaw), np.sin(yaw), 0], [np.sin(yaw), -np.cos(yaw), 0], [0, 0, -1]])
-
-        def pose(z):
-            M = np.eye(4)
-            M[:3, :3] = R
-            M[:3, 3] = [p[0], p[1], z]
-            return M
-
-        return [Keyframe(pose(0.15), 0, 2.0), Keyframe(pose(0.02), 0, 1.5),
-                Keyframe(pose(0.02), 1, 0.7), Keyframe(pose(0.25), 1, 1.5)]
+from tests.sim.toy_task import PickBox
 
 
 RATE = 15.0

@@ -140,7 +140,7 @@ class WipeTable(Task):
 
         def add(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             pos = (placement.pos[0], placement.pos[1], config.table.top_z + placement.pos[2] + g.size[2] / 2)
-            body = add_free_box(
+            add_free_box(
                 spec, TISSUE, g.size, pos, mass=g.mass, quat_wxyz=yaw_quat(placement.yaw),
                 rgba=(0.97, 0.97, 0.95, 1.0), friction=g.friction, condim=config.contact_condim,
             )
