@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Literal
+from typing import Callable, Literal
 
 import numpy as np
 import torch
@@ -33,6 +33,8 @@ from demodiffusion_core.robot.interface import EnvObservation, RobotEnvironment
 Method = Literal["kinematic", "policy", "demodiffusion"]
 METHODS: tuple[str, ...] = ("kinematic", "policy", "demodiffusion")
 GRIPPER = 7
+#: The gripper is binarized as the paper does: closed (1) where the command >= this.
+GRIPPER_CLOSE_AT = 0.5
 
 
 @dataclass(frozen=True)
@@ -115,8 +117,12 @@ def execute(
     config: ExecutorConfig,
     policy: DiffusionPolicy | None = None,
     solver: IKSolver | None = None,
+    on_step: Callable[[EnvObservation], None] | None = None,
 ) -> Episode:
-    """Run one closed-loop episode of `config.method` on `env`, following `demo`."""
+    """Run one closed-loop episode of `config.method` on `env`, following `demo`.
+
+    `on_step(obs)` is called after the reset and after every control step (to render,
+    log or read extra state while the episode runs)."""
     if config.noise_level > 0 and policy is None:
         raise ValidationError(f"method {config.method} needs a policy")
     if policy is not None and policy.config.horizon != config.horizon:
@@ -128,6 +134,8 @@ def execute(
     T = len(poses)
     generator = torch.Generator().manual_seed(config.seed)
     obs = env.reset(demo.ik.joints.q[0])
+    if on_step is not None:
+        on_step(obs)
     n_obs = policy.config.n_obs_steps if policy is not None else 1
     history: deque[np.ndarray] = deque([features(obs)] * n_obs, maxlen=n_obs)
     replans: list[ReplanRecord] = []
@@ -145,10 +153,12 @@ def execute(
         n = min(config.open_loop, T - 1 - t)
         executed = refined[:n].copy()
         if config.binarize_gripper:
-            executed[:, GRIPPER] = (executed[:, GRIPPER] >= 0.5).astype(np.float64)
+            executed[:, GRIPPER] = (executed[:, GRIPPER] >= GRIPPER_CLOSE_AT).astype(np.float64)
         record_obs = obs
         for action in executed:
             obs = env.step(action)
+            if on_step is not None:
+                on_step(obs)
             history.append(features(obs))
             path.append(obs.robot.tcp_pose[:3, 3].copy())
         replans.append(ReplanRecord(t, record_obs, retargeted, refined, executed, plan_seconds))

@@ -18,6 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, help="override the config's number of training steps")
     p.add_argument("--resume", action="store_true", help="continue from <out>.state if present")
     p.add_argument("--loss-plot", type=Path, help="also write the loss curve as a PNG")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice); results are "
+                   "reproducible for a given seed and thread count")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_train)
 
@@ -31,8 +33,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    import torch
+
     from demodiffusion_core.policy.train import train
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     config = get_config(args.config)
     if args.steps is not None:
         config = config.with_(train_steps=args.steps)

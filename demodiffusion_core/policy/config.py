@@ -50,10 +50,10 @@ class PolicyConfig:
     text_dim: int = 64
     train_timesteps: int = 100
     inference_steps: int = 20
-    batch_size: int = 256
-    learning_rate: float = 3e-4
+    batch_size: int = 128
+    learning_rate: float = 5e-4
     weight_decay: float = 1e-6
-    train_steps: int = 8000
+    train_steps: int = 6000
     warmup_steps: int = 200
     ema_decay: float = 0.995
     seed: int = 0
@@ -94,7 +94,7 @@ CONFIGS: dict[str, PolicyConfig] = {
                               text_dim=8, kernel_size=3, train_steps=60, warmup_steps=5, batch_size=32,
                               inference_steps=10, train_timesteps=50, log_every=10, learning_rate=2e-3,
                               ema_decay=0.9),
-    # The bundled policy: 3.1M parameters, 8000 steps at batch 256: about 35 minutes on 2 cores.
+    # The bundled policy: 3.1M parameters, 6000 steps at batch 128: 30-60 minutes on 2 cores.
     "default": PolicyConfig(name="default"),
     "default-flow": PolicyConfig(name="default-flow", objective="flow"),
 }

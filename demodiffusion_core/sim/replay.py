@@ -10,11 +10,12 @@ with nothing learned in the loop:
    behind the fingers.
 2. `TaskEnv(task, layout).reset(q[0])`: the arm starts at the IK of the first
    retargeted pose, the gripper open.
-3. For t = 0 .. T-2 (T demo frames, so T-1 control steps of 1/15 s: the episode lasts
-   as long as the demo): the action is `chunk_from_state(solver, q_now,
-   poses[t+1:t+2], closing[t+1:t+2])` (H = 1, the robot tracks the demo from where it
-   really is, velocity-limited), the gripper binarized (closed, 1.0, where closing
-   >= 0.5, else 0.0) when `gripper_binary`, and the env steps once.
+3. The shared closed-loop executor (`demodiffusion_core.rollout.execute`) with the
+   kinematic method and H = 1, open-loop 1: for t = 0 .. T-2 (T demo frames, so T-1
+   control steps of 1/15 s: the episode lasts as long as the demo) the action is
+   `chunk_from_state(solver, q_now, poses[t+1:t+2], closing[t+1:t+2])` (the robot
+   tracks the demo from where it really is, velocity-limited), the gripper binarized
+   (closed where closing >= 0.5) when `gripper_binary`, and the env steps once.
 4. The task's success check at the end (no extra settling steps).
 
 Every step records the TCP position error (metres) between the robot's TCP after the
@@ -40,13 +41,11 @@ import numpy as np
 
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.robot.actions import chunk_from_state
 from demodiffusion_core.robot.ik import IKSolver
+from demodiffusion_core.rollout import GRIPPER, GRIPPER_CLOSE_AT, ExecutorConfig, execute
 from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Layout, Task, TaskEnv, layout_to_dict
 from demodiffusion_core.types import HandTrajectory, RetargetParams
 
-#: A binarized gripper is closed where the closing command is at least this.
-GRIPPER_CLOSE_AT = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,44 +169,31 @@ def replay_open_loop(
     solver = solver or IKSolver()
     demo = robot_demo if robot_demo is not None else retarget_to_robot(hand, retarget_params, solver)
     poses = demo.retargeted.tcp_poses
-    closing = np.asarray(demo.retargeted.gripper_closing, dtype=np.float64)
-    if gripper_binary:
-        closing = np.where(closing >= GRIPPER_CLOSE_AT, 1.0, 0.0)
-    n_frames = len(poses)
-    q0 = np.asarray(demo.ik.joints.q[0], dtype=np.float64)
+    states: list[np.ndarray] = []
+    opening: list[float] = []
     env = TaskEnv(task, layout)
-    try:
-        obs = env.reset(q0)
+
+    def record(obs) -> None:
+        states.append(np.array(obs.object_state))
+        opening.append(obs.robot.gripper_opening)
         if on_step is not None:
             on_step(env)
-        rate = env.robot.config.control_hz
-        tcp = [obs.robot.tcp_pose[:3, 3].copy()]
-        states = [np.array(obs.object_state)]
-        opening = [obs.robot.gripper_opening]
-        commands, errors = [], []
-        for t in range(n_frames - 1):
-            chunk = chunk_from_state(solver, obs.robot.q, poses[t + 1 : t + 2], closing[t + 1 : t + 2], rate_hz=rate)
-            action = np.array(chunk.actions[0])
-            obs = env.step(action)
-            if on_step is not None:
-                on_step(env)
-            p = obs.robot.tcp_pose[:3, 3]
-            errors.append(float(np.linalg.norm(p - poses[t + 1, :3, 3])))
-            tcp.append(p.copy())
-            states.append(np.array(obs.object_state))
-            opening.append(obs.robot.gripper_opening)
-            commands.append(float(action[7]))
-        success = env.success()
+
+    config = ExecutorConfig(method="kinematic", horizon=1, open_loop=1, binarize_gripper=gripper_binary)
+    try:
+        episode = execute(env, demo, config, solver=solver, on_step=record)
     finally:
         env.close()
-    err = np.asarray(errors)
+    tcp = episode.tcp_path
+    err = np.linalg.norm(tcp[1:] - poses[1 : len(tcp), :3, 3], axis=1)
+    commands = np.concatenate([r.executed[:, GRIPPER] for r in episode.replans])
     states_arr = np.asarray(states).reshape(-1, OBJECT_STATE_DIM)
     return ReplayResult(
-        task_name=task.name, success=bool(success), steps=len(err), tracking_error=err,
+        task_name=task.name, success=episode.success, steps=len(err), tracking_error=err,
         max_tracking_error_m=float(err.max()), median_tracking_error_m=float(np.median(err)),
         start_error_m=float(np.linalg.norm(tcp[0] - poses[0, :3, 3])),
         final_object_state=states_arr[-1], object_states=states_arr, tcp_path=np.asarray(tcp),
-        target_path=np.array(poses[:, :3, 3]), gripper_command=np.asarray(commands),
+        target_path=np.array(poses[:, :3, 3]), gripper_command=commands,
         gripper_opening=np.asarray(opening), demo_summary=demo.summary(), layout=layout,
     )
 
