@@ -6,7 +6,8 @@ Measured side by side in one run on this CPU:
   not depend on the weights, so the objective not bundled is timed on an untrained
   network of the same architecture;
 - DemoDiffusion refinement at k = 0.2 and 0.4 (round(S k) steps) against the full
-  sample: the paper's S / s* speed-up.
+  sample: the ratio refine / full is expected near k (the paper's S / s* speed-up),
+  and both against the 15 Hz control budget (66.7 ms).
 """
 from __future__ import annotations
 
@@ -81,7 +82,8 @@ def run(repeats: int = 5) -> dict:
                 "steps": policy.config.inference_steps,
                 "full_ms": full,
                 "refine_ms": refine_ms,
-                "ratio": {k: full / v for k, v in refine_ms.items()},
+                "ratio": {k: v / full for k, v in refine_ms.items()},  # expected near k
+                "control_budget_ms": 1e3 / 15.0,
                 "parameters": policy.num_parameters,
             })
     return result
@@ -93,5 +95,6 @@ def describe(r: dict) -> str:
     for key, ms in r["latency_ms"].items():
         lines.append(f"  {key:10s} {ms:8.1f} ms")
     for k, ms in r["refine_ms"].items():
-        lines.append(f"  refine k={k}: {ms:6.1f} ms, full/refine = {r['ratio'][k]:.2f} (S/s* = {1 / float(k):.1f})")
+        lines.append(f"  refine k={k}: {ms:6.1f} ms, refine/full = {r['ratio'][k]:.2f} (expected ~{k}); "
+                     f"15 Hz budget {r['control_budget_ms']:.1f} ms")
     return "\n".join(lines)

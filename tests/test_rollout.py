@@ -85,6 +85,7 @@ def test_policy_methods_run_and_are_deterministic(bear, solver, tiny_policy, met
         episode = execute(env, short, ExecutorConfig(method=method, noise_level=k, seed=3), tiny_policy, solver)
         env.close()
         assert episode.steps == 39 and len(episode.replans) == 5
+        assert [r.frame for r in episode.replans] == [0, 8, 16, 24, 32]  # re-plan every 8 steps, not every step
         assert episode.replans[0].refined.shape == (10, 8)
         assert not np.allclose(episode.replans[0].refined, episode.replans[0].retargeted)
         paths.append(episode.tcp_path)

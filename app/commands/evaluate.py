@@ -27,6 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="base evaluation seed")
     p.add_argument("--checkpoint", type=Path, help="policy checkpoint (default: the bundled policy)")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--spread", type=float, default=1.0, help="placement region scale (0: the demo's own scene)")
+    p.add_argument("--keypoint-shift", type=float, default=0.0,
+                   help="shift the demo's keypoints by this many metres in a random direction (paper: 0.05)")
+    p.add_argument("--variant", default="all-fingers", choices=("all-fingers", "thumb-index"), help="retargeting variant")
+    p.add_argument("--plot", type=Path, help="write success against k (kinematic at 0, policy at 1) as a PNG")
     p.add_argument("--out", type=Path, help="folder for results.json, results.csv, episodes.csv")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -44,13 +49,24 @@ def run(args: argparse.Namespace) -> int:
         tasks=tuple(tasks), methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
         noise_levels=args.noise_levels, episodes=args.episodes, seeds=args.seeds, base_seed=args.seed,
         checkpoint=str(args.checkpoint) if args.checkpoint else None, workers=args.workers,
+        spread=args.spread, keypoint_shift_m=args.keypoint_shift, variant=args.variant,
     )
     report = evaluate(config)
     result = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}
+    if "policy" in config.methods and "demodiffusion" in config.methods:
+        result["paper_rule"] = report.paper_rule()
+    if args.plot:
+        from demodiffusion_core.evaluation.eval_plots import plot_success_vs_noise
+
+        result["plot"] = str(plot_success_vs_noise(list(report.rows), args.plot))
     if args.out:
         result["files"] = [str(p) for p in write_report(report, args.out)]
     emit(result, args.json, _table)
     return 0
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f}%"
 
 
 def _table(r: dict) -> str:
@@ -60,5 +76,8 @@ def _table(r: dict) -> str:
                      f"{100 * row['success_rate']:7.1f}% {100 * row['success_std']:5.1f} {row['episodes']:4d}")
     for avg in r["averages"]:
         lines.append(f"{'average':18s} {avg['method']:14s} {avg['noise_level']:4.2f} {100 * (avg['success_rate'] or 0):7.1f}%")
+    for rule in r.get("paper_rule", []):
+        lines.append(f"paper's rule {rule['task']:18s} k={rule['rule_k']}: {_pct(rule['rule_success'])}  "
+                     f"(best k={rule['best_k']}: {_pct(rule['best_success'])})")
     lines.append(f"time: {r['seconds']:.1f} s")
     return "\n".join(lines)

@@ -34,7 +34,11 @@ class EvalConfig:
     noise_levels: k values for demodiffusion. episodes: per seed group.
     seeds: number of seed groups. base_seed: first eval seed.
     checkpoint: policy checkpoint path (None: the bundled policy).
-    distractors, spread: evaluation scene randomization. workers: processes.
+    distractors, spread: evaluation scene randomization (spread 0: the demo's scene).
+    workers: processes. open_loop: actions executed per re-plan.
+    keypoint_shift_m: the paper's noisy-demonstration test: the whole tracked hand is
+        shifted by this distance in a random direction (drawn once per task demo).
+    variant: retargeting variant ("all-fingers" or the "thumb-index" ablation).
     """
 
     tasks: tuple[str, ...]
@@ -48,6 +52,8 @@ class EvalConfig:
     spread: float = 1.0
     workers: int = 2
     open_loop: int = 8
+    keypoint_shift_m: float = 0.0
+    variant: str = "all-fingers"
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.seeds < 1:
@@ -99,16 +105,26 @@ class EpisodeResult:
     error: str = ""
 
 
-def task_demo(task_name: str) -> RobotDemo:
-    """The one demonstration of a task: synthesized, then retargeted to the Panda."""
+def task_demo(task_name: str, *, keypoint_shift_m: float = 0.0, variant: str = "all-fingers") -> RobotDemo:
+    """The one demonstration of a task: synthesized, then retargeted to the Panda.
+
+    Args:
+        task_name: the task.
+        keypoint_shift_m: shift every keypoint by this distance, one random direction
+            for the whole demo (the paper's +5 cm noisy-demonstration test).
+        variant: retargeting variant.
+    """
     from demodiffusion_core.sim.episodes import episode_seed_sequence
     from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
     from demodiffusion_core.sim.tasks import make_task
 
     params = HumanDemoParams()
-    rng = np.random.default_rng(episode_seed_sequence(task_name, 0, "human"))
-    demo = synthesize_demo(make_task(task_name), params, rng)
-    return retarget_to_robot(demo.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))))
+    demo_seq, shift_seq = episode_seed_sequence(task_name, 0, "human").spawn(2)
+    hand = synthesize_demo(make_task(task_name), params, np.random.default_rng(demo_seq)).hand
+    if keypoint_shift_m > 0:
+        direction = np.random.default_rng(shift_seq).normal(size=3)
+        hand = hand.replace(keypoints=hand.keypoints + keypoint_shift_m * direction / np.linalg.norm(direction))
+    return retarget_to_robot(hand, RetargetParams(variant=variant, tool_offset=tuple(retarget_tool_offset(params))))
 
 
 def run_job(job: EvalJob) -> EpisodeResult:
@@ -153,6 +169,26 @@ class EvalReport:
     seconds: float
     config: EvalConfig = field(repr=False)
 
+    def rate(self, task: str, method: str, k: float) -> float | None:
+        for r in self.rows:
+            if r["task"] == task and r["method"] == method and r["noise_level"] == k:
+                return r["success_rate"]
+        return None
+
+    def paper_rule(self) -> list[dict]:
+        """Per task: the paper's choice k = 0.2 where the base policy never succeeds,
+        0.4 otherwise, and its success; next to the best evaluated k (an oracle)."""
+        levels = sorted({r["noise_level"] for r in self.rows if r["method"] == "demodiffusion"})
+        out = []
+        for task in self.config.tasks:
+            policy = self.rate(task, "policy", 1.0)
+            rule_k = 0.2 if policy == 0 else 0.4
+            by_k = {k: self.rate(task, "demodiffusion", k) for k in levels}
+            best_k = max(by_k, key=lambda k: by_k[k]) if by_k else None
+            out.append({"task": task, "policy_success": policy, "rule_k": rule_k, "rule_success": by_k.get(rule_k),
+                        "best_k": best_k, "best_success": by_k.get(best_k) if best_k is not None else None})
+        return out
+
     def averages(self) -> list[dict]:
         """Average success over tasks for each (method, k)."""
         out = []
@@ -181,7 +217,7 @@ def evaluate(config: EvalConfig, progress: bool = True) -> EvalReport:
     from demodiffusion_core.sim.episodes import run_many
 
     start = time.perf_counter()
-    demos = {t: task_demo(t) for t in config.tasks}
+    demos = {t: task_demo(t, keypoint_shift_m=config.keypoint_shift_m, variant=config.variant) for t in config.tasks}
     jobs = [
         EvalJob(task, method, k, g, config.base_seed + 1000 * g + e, demos[task], config.checkpoint,
                 config.distractors, config.spread, config.open_loop)
@@ -204,7 +240,8 @@ def write_report(report: EvalReport, out_dir: str | Path) -> list[Path]:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    payload = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}
+    payload = {"results": list(report.rows), "averages": report.averages(), "paper_rule": report.paper_rule(),
+               "seconds": report.seconds}
     paths = [atomic_write(out / "results.json", lambda f: f.write(json.dumps(payload, indent=2).encode()))]
     for name, rows in (("results.csv", list(report.rows)), ("episodes.csv", [r.__dict__ for r in report.episodes])):
         if not rows:
