@@ -24,11 +24,14 @@ $(STAMP): pyproject.toml Makefile
 install: $(STAMP)
 
 # The most complete main job that exists today: retarget the bundled real demo
-# (the authors' "close the laptop", 282 frames) to the Panda, with IK and a plot.
+# (the authors' "close the laptop", 282 frames) to the Panda, with IK and a plot; then
+# kinematic retargeting, the bundled base policy and DemoDiffusion side by side on a
+# simulated "close the laptop" scene, with their TCP paths plotted.
 studio: install
 	@mkdir -p $(OUT)
 	$(VENV)/bin/demodiffusion retarget $(DEMO) --out $(OUT)/retargeted.npz --plot $(OUT)/retargeted.png
-	@echo "wrote $(OUT)/retargeted.npz and $(OUT)/retargeted.png"
+	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 0 --plot $(OUT)/rollouts.png
+	@echo "wrote $(OUT)/retargeted.npz, $(OUT)/retargeted.png and $(OUT)/rollouts.png"
 
 test: install
 	$(PY) -m pytest
