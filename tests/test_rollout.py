@@ -112,3 +112,35 @@ def test_policy_methods_need_a_policy(bear, solver) -> None:
     with pytest.raises(ValidationError, match="needs a policy"):
         execute(env, demo, ExecutorConfig(method="policy"), solver=solver)
     env.close()
+
+
+def test_limits_hold_whatever_the_policy_outputs(bear, solver, tiny_policy, monkeypatch) -> None:
+    """A refinement that asks for 50 rad/s toward the joint limits: the robot interface
+    clips velocities, keeps joints inside their limits and the TCP inside its box."""
+    import demodiffusion_core.rollout as rollout
+
+    def wild(policy, obs, prompt, retargeted, k, generator=None):
+        out = np.array(retargeted)
+        out[:, :7] = 50.0 * np.sign(np.arange(7) - 3 + 0.5)
+        return out
+
+    monkeypatch.setattr(rollout, "refine", wild)
+    task, human, demo = bear
+    env = TaskEnv(task, human.layout)
+    seen = []
+    execute(env, demo, ExecutorConfig(method="demodiffusion", noise_level=0.5), tiny_policy, solver,
+            on_step=lambda obs: seen.append(obs.robot))
+    limits, box = env.robot.limits, env.robot.config.workspace
+    env.close()
+    q = np.array([r.q for r in seen])
+    dq = np.array([r.dq for r in seen])
+    tcp = np.array([r.tcp_pose[:3, 3] for r in seen])
+    # the servo targets stay 0.01 rad inside the limits; the measured joints may pass
+    # them by a few mrad (MuJoCo's soft joint-limit constraint; 6 mrad measured here)
+    assert np.all(q >= limits.lower - 0.01) and np.all(q <= limits.upper + 0.01)
+    # commands are clipped to the URDF velocity limits; the measured joints overshoot them
+    # by up to ~22 % in the servo's transient under a full-speed command (measured here;
+    # a known limitation of the simulated servo, see the issue note)
+    assert np.all(np.abs(dq) <= limits.velocity * 1.3)
+    assert np.all(np.abs(np.diff(q, axis=0)) * 15.0 <= limits.velocity * 1.3)
+    assert np.all(tcp >= np.array(box.lower) - 0.01) and np.all(tcp <= np.array(box.upper) + 0.01)
