@@ -3,7 +3,8 @@
 Protocol (identical across methods):
 - one synthetic human demo per task, recorded in the task's nominal scene with the
   default human and capture model ("human" seed stream, seed 0), retargeted with the
-  tool offset of the human's nominal grasp point;
+  tool offset of the human's nominal grasp point (with `keypoint_shift_m`, that demo
+  shifted in a new random direction for every evaluation episode);
 - evaluation episodes place the objects at random within the task's evaluation region
   (spread 1, the paper's taped area) with 2 distractors, from the "eval" seed stream;
   episode e of seed group s uses eval seed `base_seed + 1000 s + e`, the same scene for
@@ -105,24 +106,28 @@ class EpisodeResult:
     error: str = ""
 
 
-def task_demo(task_name: str, *, keypoint_shift_m: float = 0.0, variant: str = "all-fingers") -> RobotDemo:
+def task_demo(
+    task_name: str, *, keypoint_shift_m: float = 0.0, variant: str = "all-fingers", shift_seed: int = 0
+) -> RobotDemo:
     """The one demonstration of a task: synthesized, then retargeted to the Panda.
 
     Args:
         task_name: the task.
-        keypoint_shift_m: shift every keypoint by this distance, one random direction
-            for the whole demo (the paper's +5 cm noisy-demonstration test).
+        keypoint_shift_m: shift every keypoint by this distance in one random direction
+            (the paper's +5 cm noisy-demonstration test); the direction is drawn from
+            `shift_seed`, so each evaluation episode gets its own.
         variant: retargeting variant.
+        shift_seed: seed of the shift direction.
     """
     from demodiffusion_core.sim.episodes import episode_seed_sequence
     from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
     from demodiffusion_core.sim.tasks import make_task
 
     params = HumanDemoParams()
-    demo_seq, shift_seq = episode_seed_sequence(task_name, 0, "human").spawn(2)
+    demo_seq = episode_seed_sequence(task_name, 0, "human")
     hand = synthesize_demo(make_task(task_name), params, np.random.default_rng(demo_seq)).hand
     if keypoint_shift_m > 0:
-        direction = np.random.default_rng(shift_seq).normal(size=3)
+        direction = np.random.default_rng(episode_seed_sequence(task_name, shift_seed, "human").spawn(2)[1]).normal(size=3)
         hand = hand.replace(keypoints=hand.keypoints + keypoint_shift_m * direction / np.linalg.norm(direction))
     return retarget_to_robot(hand, RetargetParams(variant=variant, tool_offset=tuple(retarget_tool_offset(params))))
 
@@ -217,10 +222,16 @@ def evaluate(config: EvalConfig, progress: bool = True) -> EvalReport:
     from demodiffusion_core.sim.episodes import run_many
 
     start = time.perf_counter()
-    demos = {t: task_demo(t, keypoint_shift_m=config.keypoint_shift_m, variant=config.variant) for t in config.tasks}
+    seeds = [config.base_seed + 1000 * g + e for g in range(config.seeds) for e in range(config.episodes)]
+    demos = {(t, seed): task_demo(t, keypoint_shift_m=config.keypoint_shift_m, variant=config.variant, shift_seed=seed)
+             for t in config.tasks for seed in (seeds if config.keypoint_shift_m > 0 else seeds[:1])}
+
+    def demo_for(task: str, seed: int) -> RobotDemo:
+        return demos[(task, seed)] if config.keypoint_shift_m > 0 else demos[(task, seeds[0])]
+
     jobs = [
-        EvalJob(task, method, k, g, config.base_seed + 1000 * g + e, demos[task], config.checkpoint,
-                config.distractors, config.spread, config.open_loop)
+        EvalJob(task, method, k, g, config.base_seed + 1000 * g + e, demo_for(task, config.base_seed + 1000 * g + e),
+                config.checkpoint, config.distractors, config.spread, config.open_loop)
         for task in config.tasks
         for g in range(config.seeds)
         for e in range(config.episodes)

@@ -55,7 +55,7 @@ def plot_rollouts(
         if i == 0:
             ax.legend(loc="upper left", fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     out = atomic_write(path, lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
     return out
