@@ -292,6 +292,7 @@ class SimRobot:
         velocity = np.clip(a[:NUM_ARM_JOINTS], -self.limits.velocity, self.limits.velocity)
         velocity = self._limit_to_workspace(start, self._brake_near_limits(start, velocity))
         end = self.limits.clip(start + velocity * self.control_period, margin=self.config.joint_limit_margin)
+        end = self._stop_at_workspace(start, end)
         applied = (end - start) / self.control_period
         finger_goal = (1.0 - a[NUM_ARM_JOINTS]) * self._finger_open
         self._run_substeps(start, end, applied, finger_goal)
@@ -327,6 +328,30 @@ class SimRobot:
         corrected = velocity + jac_local.T @ np.linalg.solve(jac_local @ jac_local.T + damping, twist)
         ratio = np.max(np.abs(corrected) / self.limits.velocity)
         return corrected / max(ratio, 1.0)
+
+    def _workspace_violation(self, q: np.ndarray) -> float:
+        """How far (m) the TCP at joints q lies outside the workspace box (0 inside)."""
+        box = self.config.workspace
+        p = self._kinematics.fk(q)[:3, 3]
+        return float(np.max(np.maximum(np.maximum(np.asarray(box.lower) - p, p - np.asarray(box.upper)), 0.0)))
+
+    def _stop_at_workspace(self, start: np.ndarray, end: np.ndarray, tolerance: float = 0.002) -> np.ndarray:
+        """Safety net behind the linear correction of `_limit_to_workspace`: if the target
+        `end` (7,) would still put the TCP more than `tolerance` m outside the box, and
+        farther out than `start` is, shorten the step (bisection on the exact FK) so the
+        TCP stops at the boundary. Saturated commands (every joint at its velocity limit)
+        can defeat the one-step linear prediction; this cannot be defeated."""
+        limit = max(self._workspace_violation(start), tolerance)
+        if self._workspace_violation(end) <= limit:
+            return end
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = (lo + hi) / 2
+            if self._workspace_violation(start + mid * (end - start)) <= limit:
+                lo = mid
+            else:
+                hi = mid
+        return start + lo * (end - start)
 
     def _anti_windup(self, target: np.ndarray) -> np.ndarray:
         """The previous target (7,) rad, pulled to within `max_target_lead` of the measured q."""
