@@ -41,7 +41,7 @@ def episode_files(data_dir: Path) -> list[Path]:
     if not manifest.is_file():
         raise DemoFormatError(f"{data_dir}: no manifest.json; expected a folder written by `demodiffusion sim dataset`")
     entries = json.loads(manifest.read_text()).get("episodes", [])
-    files = [data_dir / "episodes" / e["file"] if not str(e["file"]).startswith("episodes") else data_dir / e["file"] for e in entries]
+    files = [data_dir / e["file"] for e in entries]  # paths relative to the dataset folder
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
         raise DemoFormatError(f"{data_dir}: manifest lists missing episode files, e.g. {missing[0]}")

@@ -51,7 +51,7 @@ def write_dataset(root: Path, episodes: int = 6, steps: int = 30, seed: int = 0)
                             tcp_pose=tcp, object_state=obj, actions=actions, executed_actions=actions,
                             timestamps=np.arange(steps) / 15, rate_hz=15.0, task="toy", prompt=prompt, seed=e,
                             layout="{}", distractors=0, action_noise_std=0.0, format_version=1)
-        entries.append({"file": name, "task": "toy", "seed": e, "steps": steps})
+        entries.append({"file": f"episodes/{name}", "task": "toy", "seed": e, "steps": steps})
     (root / "manifest.json").write_text(json.dumps({"format": "demodiffusion-sim-dataset", "format_version": 1, "episodes": entries}))
     return root
 
