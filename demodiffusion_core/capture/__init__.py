@@ -1,0 +1,1 @@
+"""Capture: camera rigs, ChArUco calibration, triangulation, video and live recording."""
