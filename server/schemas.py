@@ -1,0 +1,223 @@
+"""Typed models of the studio service (pydantic v2): what the REST API returns and
+what the viser UI reads in-process. Field names follow /tmp SERVICE_API (the contract
+between the server and the UI).
+
+Units: metres, seconds, Hz; noise levels k = s*/S in [0, 1]; times are ISO 8601 UTC
+strings.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from demodiffusion_core.capture.rig import CameraRig
+from demodiffusion_core.demo import RobotDemo
+from demodiffusion_core.types import HandTrajectory
+
+#: Stored ids: a lowercase prefix, a dash and 12 hex digits (e.g. "demo-0123456789ab").
+ID_PATTERN = r"^[a-z]{2,8}-[0-9a-f]{12}$"
+
+JobKind = Literal["process-demo", "simulate-demo", "calibrate", "rollout", "eval", "seed-examples"]
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+MethodName = Literal["kinematic", "policy", "demodiffusion"]
+DemoSource = Literal["release-npy", "npz", "simulated", "videos"]
+
+
+def _check_nudge(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    if any(not (-1.0 <= x <= 1.0) for x in v):  # also rejects NaN
+        raise ValueError(f"nudge: {v}, expected each component within [-1, 1] metres")
+    return v
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ErrorBody(_Model):
+    """Every REST error: the error type and what was wrong / what was expected."""
+
+    error: str
+    detail: str
+
+
+class Health(_Model):
+    status: str
+    version: str
+    policy: str = Field(description="'loaded: <name>' once the policy is in memory, else 'not loaded yet' (it loads lazily)")
+    demos: int
+    rollouts: int
+    jobs_running: int
+
+
+class TaskInfo(_Model):
+    name: str
+    prompt: str
+    description: str = Field(description="the task's success rule")
+
+
+class PolicyInfo(_Model):
+    name: str
+    path: str
+    checkpoint_hash: str = Field(description="sha256 of the checkpoint file")
+    objective: str
+    steps: int = Field(description="inference steps S of a full sample")
+    params: int = Field(description="number of network parameters")
+    horizon: int
+    n_obs_steps: int
+
+
+class JobInfo(_Model):
+    id: str
+    kind: JobKind
+    state: JobState
+    progress: float = Field(ge=0.0, le=1.0)
+    message: str = ""
+    error: str | None = None
+    result: dict[str, Any] | None = None
+    created_at: str
+    updated_at: str
+
+
+class DemoEdits(_Model):
+    """Non-destructive edits, applied to the stored input every time the demo is used.
+
+    trim_start / trim_end: frames dropped at the start / end.
+    time_offset_s: seconds the demo holds its first frame before it moves (a pause
+        that lets the scene settle or aligns the demo to a slower start).
+    nudge: (3,) metres added to every keypoint (moves the demo onto the scene).
+    smoothing, close_threshold, variant: the retargeting parameters of the same names.
+    """
+
+    trim_start: int = Field(0, ge=0, le=100_000)
+    trim_end: int = Field(0, ge=0, le=100_000)
+    time_offset_s: float = Field(0.0, ge=0.0, le=30.0)
+    nudge: tuple[float, float, float] = Field((0.0, 0.0, 0.0))
+    smoothing: Literal["none", "ema", "zero-phase"] = "zero-phase"
+    close_threshold: float = Field(0.8, ge=0.0, le=1.0)
+    variant: Literal["all-fingers", "thumb-index"] = "all-fingers"
+
+    @field_validator("nudge")
+    @classmethod
+    def _nudge_in_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _check_nudge(v)
+
+
+class DemoEditsPatch(_Model):
+    """PATCH body: only the fields given are changed."""
+
+    trim_start: int | None = Field(None, ge=0, le=100_000)
+    trim_end: int | None = Field(None, ge=0, le=100_000)
+    time_offset_s: float | None = Field(None, ge=0.0, le=30.0)
+    nudge: tuple[float, float, float] | None = None
+    smoothing: Literal["none", "ema", "zero-phase"] | None = None
+    close_threshold: float | None = Field(None, ge=0.0, le=1.0)
+    variant: Literal["all-fingers", "thumb-index"] | None = None
+
+    @field_validator("nudge")
+    @classmethod
+    def _nudge_in_range(cls, v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        return None if v is None else _check_nudge(v)
+
+    def apply(self, edits: DemoEdits) -> DemoEdits:
+        return DemoEdits.model_validate(edits.model_dump() | self.model_dump(exclude_none=True))
+
+
+class DemoInfo(_Model):
+    id: str
+    name: str
+    task: str
+    prompt: str
+    source: DemoSource
+    frames: int = Field(description="frames after edits")
+    rate_hz: float
+    duration_s: float
+    edits: DemoEdits
+    created_at: str
+    summary: dict[str, Any] = Field(default_factory=dict, description="RobotDemo.summary() of the edited demo")
+
+
+class CreatedId(_Model):
+    id: str
+
+
+class SimulatedDemoRequest(_Model):
+    task: str
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class RolloutRequest(_Model):
+    demo_id: str = Field(pattern=ID_PATTERN)
+    method: MethodName = "demodiffusion"
+    noise_level: float = Field(0.4, ge=0.0, le=1.0)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    robot: Literal["sim"] = "sim"
+
+
+class RolloutCreated(_Model):
+    job_id: str
+    rollout_id: str
+
+
+class RolloutInfo(_Model):
+    id: str
+    demo_id: str
+    method: MethodName
+    noise_level: float
+    seed: int
+    robot: str
+    state: JobState
+    job_id: str
+    success: bool | None = None
+    steps: int = 0
+    seconds: float = 0.0
+    sim_steps_per_s: float = 0.0
+    created_at: str
+    mcap_bytes: int = 0
+    error: str | None = None
+
+
+class Preview(_Model):
+    demo_id: str
+    method: MethodName
+    noise_level: float
+    seed: int
+    timestamps: list[float] = Field(description="(T,) seconds")
+    retargeted_tcp: list[list[float]] = Field(description="(T, 3) metres, robot base frame")
+    refined_tcp: list[list[float]] = Field(description="(T, 3) metres")
+    retargeted_gripper: list[float] = Field(description="(T,) closing in [0, 1]")
+    refined_gripper: list[float] = Field(description="(T,) closing in [0, 1]")
+    chunks: int
+    seconds: float = Field(description="wall time of the refinement call")
+    policy_samples: list[list[list[float]]] = Field(default_factory=list)
+
+
+class RigInfo(_Model):
+    id: str
+    name: str
+    cameras: list[str]
+    created_at: str
+    report: dict[str, Any] | None = None
+    rig: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class DemoData:
+    """What the 3D view draws for one demo (edits applied).
+
+    Attributes:
+        info: the demo's record.
+        hand: the edited hand trajectory (T, 21, 3).
+        robot_demo: the retargeted demo: TCP poses (T, 4, 4), IK joints, gripper.
+        task: the task name.
+        layout: `sim.task.layout_to_dict` of the demo's scene.
+        rig: the capture rig, when the demo came from one.
+    """
+
+    info: DemoInfo
+    hand: HandTrajectory
+    robot_demo: RobotDemo
+    task: str
+    layout: dict
+    rig: CameraRig | None = None

@@ -1,0 +1,637 @@
+"""The studio service: one object that owns the demo store, the rigs, the policy, the
+simulated robot and the job runner. The REST routes (`server.api`) and the viser UI
+(`app.studio`) both call it, so they do the same thing the same way.
+
+Threading: every public method may be called from any thread. Long work (simulated
+demos, rollouts, seeding the examples) runs as jobs (`server.jobs`); `preview` runs in
+the caller's thread and is fast (the k-independent part is cached per demo version).
+The policy is loaded once, lazily, and shared; torch's thread count is the caller's
+choice (the `studio` command sets it).
+"""
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from demodiffusion_core.atomic import atomic_write
+from demodiffusion_core.checks import check_unit_interval
+from demodiffusion_core.demo import RobotDemo, retarget_to_robot
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.hand.io import load_npz, load_release_npy, save_npz
+from demodiffusion_core.policy.policy import DiffusionPolicy
+from demodiffusion_core.preview import PreviewPlan, plan_preview
+from demodiffusion_core.preview import preview as run_preview
+from demodiffusion_core.robot.ik import IKSolver
+from demodiffusion_core.rollout import METHODS, ExecutorConfig
+from demodiffusion_core.types import HandTrajectory, RetargetParams
+from server.errors import NotFoundError, PayloadTooLargeError, UnavailableError
+from server.jobs import JobContext, JobRunner
+from server.schemas import (
+    DemoData,
+    DemoEdits,
+    DemoEditsPatch,
+    DemoInfo,
+    Health,
+    JobInfo,
+    PolicyInfo,
+    Preview,
+    RigInfo,
+    RolloutInfo,
+    RolloutRequest,
+    TaskInfo,
+)
+from server.storage import Storage, check_id, now_iso, read_json, write_json
+
+#: The real release demo shipped with the package, and the task it shows.
+RELEASE_EXAMPLE = ("closelaptop_righthand_3d_keypoints.npy", "close_laptop")
+#: Marker written once the example demos were created (so they are made on first start only).
+EXAMPLES_MARKER = "examples.json"
+#: The policy camera whose latest frame `rollout_frame` returns.
+FRAME_CAMERA = "exterior"
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Attributes:
+    data_dir: the data folder (demos, rollouts, rigs, index).
+    policy_path: checkpoint; None -> the bundled `policy-default.ckpt`.
+    max_upload_bytes: largest accepted upload (413 above).
+    seed_examples: on first start, create the real closelaptop demo and one
+        synthetic demo per task (as a background job).
+    open_loop: actions executed per re-plan (the paper's 8).
+    image_every: the rollout log stores camera images every this many steps.
+    frame_every: `rollout_frame` is refreshed every this many steps.
+    """
+
+    data_dir: Path = Path("recordings")
+    policy_path: Path | None = None
+    max_upload_bytes: int = 64 * 2**20
+    seed_examples: bool = True
+    open_loop: int = 8
+    image_every: int = 4
+    frame_every: int = 2
+
+
+@dataclass(frozen=True, eq=False)
+class _Derived:
+    """One version (edits) of a demo, ready to preview or execute."""
+
+    meta: dict
+    edits: DemoEdits
+    hand: HandTrajectory
+    robot_demo: RobotDemo
+
+
+class _LRU:
+    """A small thread-safe least-recently-used map."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key):  # noqa: ANN001, ANN201 - any hashable key and value
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+            return None
+
+    def put(self, key, value) -> None:  # noqa: ANN001
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+    def drop(self, predicate) -> None:  # noqa: ANN001
+        with self._lock:
+            for key in [k for k in self._items if predicate(k)]:
+                del self._items[key]
+
+
+def apply_edits(hand: HandTrajectory, edits: DemoEdits) -> HandTrajectory:
+    """The hand trajectory with trim, time offset (a hold of the first frame) and nudge.
+
+    Raises:
+        ValidationError: the trim leaves fewer than 2 frames.
+    """
+    T = hand.num_frames
+    keep = T - edits.trim_start - edits.trim_end
+    if keep < 2:
+        raise ValidationError(f"trim_start {edits.trim_start} + trim_end {edits.trim_end} leave {keep} of {T} frames; "
+                              "expected at least 2 frames to remain")
+    sl = slice(edits.trim_start, T - edits.trim_end)
+    kp, valid, conf = hand.keypoints[sl], hand.valid[sl], hand.confidence[sl]
+    hold = int(round(edits.time_offset_s * hand.rate_hz))
+    if hold:
+        kp, valid, conf = (np.concatenate([np.repeat(x[:1], hold, axis=0), x]) for x in (kp, valid, conf))
+    kp = kp + np.asarray(edits.nudge, dtype=np.float64)
+    n = len(kp)
+    return HandTrajectory(kp, valid, np.arange(n) / hand.rate_hz, hand.rate_hz, hand.handedness, conf)
+
+
+class StudioService:
+    """See the module docstring and the SERVICE_API contract.
+
+    Args:
+        config: where the data lives, limits, defaults.
+        policy: inject an already loaded policy (tests); None loads `config.policy_path`
+            (or the bundled checkpoint) on first use.
+        policy_hash: the injected policy's identifier, logged with rollouts.
+    """
+
+    def __init__(self, config: ServiceConfig, *, policy: DiffusionPolicy | None = None,
+                 policy_hash: str | None = None) -> None:
+        self.config = config
+        self.storage = Storage(config.data_dir)
+        self.jobs = JobRunner(self.storage)
+        self._policy = policy
+        self._policy_hash = policy_hash or ("injected" if policy is not None else None)
+        self._policy_lock = threading.Lock()
+        self._write_lock = threading.RLock()
+        self._local = threading.local()
+        self._derived = _LRU(16)
+        self._plans = _LRU(16)
+        self._frames = _LRU(8)
+        self._version: str | None = None
+        self._started = False
+
+    # ================================================================== lifecycle
+
+    def start(self) -> None:
+        """Open storage, mark interrupted jobs and rollouts failed, start the workers,
+        and seed the example demos (as a job) on first start."""
+        from demodiffusion_core.version import code_version
+
+        self.storage.open()
+        self._version = code_version()
+        self.jobs.start()
+        for data in self.storage.unfinished("rollouts"):
+            self.storage.update("rollouts", data["id"], state="failed",
+                                error=f"interrupted: the server stopped while this rollout was {data['state']}")
+        self._started = True
+        if self.config.seed_examples and not (self.storage.data_dir / EXAMPLES_MARKER).exists():
+            self.jobs.submit("seed-examples", self._seed_examples_job, message="creating the example demos")
+
+    def close(self) -> None:
+        """Cancel running jobs, stop the workers, close the index."""
+        if self._started:
+            self.jobs.stop()
+            self._started = False
+        self.storage.close()
+
+    def __enter__(self) -> "StudioService":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ================================================================== catalog
+
+    def health(self) -> Health:
+        policy = "not loaded yet (loads on first use)"
+        if self._policy is not None:
+            policy = f"loaded: {self._policy.config.name} ({self._policy_hash[:12]})"
+        return Health(status="ok", version=self._version or "unknown", policy=policy,
+                      demos=self.storage.count("demos"), rollouts=self.storage.count("rollouts"),
+                      jobs_running=self.jobs.running)
+
+    def tasks(self) -> list[TaskInfo]:
+        from demodiffusion_core.sim.tasks import TASK_CLASSES
+
+        return [TaskInfo(name=c.name, prompt=c.prompt, description=c.success_rule) for c in TASK_CLASSES.values()]
+
+    def policies(self) -> list[PolicyInfo]:
+        policy, digest, path = self._get_policy()
+        c = policy.config
+        return [PolicyInfo(name=c.name, path=path, checkpoint_hash=digest, objective=c.objective,
+                           steps=c.inference_steps, params=policy.num_parameters, horizon=c.horizon,
+                           n_obs_steps=c.n_obs_steps)]
+
+    def _get_policy(self) -> tuple[DiffusionPolicy, str, str]:
+        """(policy, checkpoint hash, path): loaded once, on first use, shared."""
+        with self._policy_lock:
+            path = self.config.policy_path
+            if self._policy is None:
+                from demodiffusion_core.policy.bundled import bundled_checkpoint_path
+                from demodiffusion_core.policy.checkpoint import file_hash, load_policy
+
+                path = Path(path) if path is not None else bundled_checkpoint_path()
+                self._policy, _ = load_policy(path)
+                self._policy_hash = file_hash(path)
+                self.config = _with_policy_path(self.config, path)
+            return self._policy, str(self._policy_hash), str(self.config.policy_path or "<injected>")
+
+    def _solver(self) -> IKSolver:
+        """This thread's IK solver (pinocchio data is per thread)."""
+        solver = getattr(self._local, "solver", None)
+        if solver is None:
+            solver = self._local.solver = IKSolver()
+        return solver
+
+    # ================================================================== demos
+
+    def list_demos(self) -> list[DemoInfo]:
+        return [DemoInfo.model_validate(d) for d in self.storage.list("demos")]
+
+    def get_demo(self, demo_id: str) -> DemoInfo:
+        return DemoInfo.model_validate(self.storage.get("demos", demo_id, "demo"))
+
+    def import_demo(self, data: bytes, filename: str, task: str, prompt: str | None = None,
+                    name: str | None = None) -> DemoInfo:
+        """Import keypoints: the authors' release `.npy` (T, 21, 3) or our `.npz`.
+
+        The file is checked, retargeted and stored; nothing is stored if any step fails.
+        """
+        from demodiffusion_core.sim.tasks import make_task
+
+        self._check_size(len(data), filename)
+        task_obj = make_task(task)
+        label = Path(filename or "upload").name or "upload"
+        if data[:2] == b"PK":
+            hand, _ = load_npz(data, label=label)
+            source, input_name = "npz", "input.npz"
+        else:
+            hand, _ = load_release_npy(data, label=label)
+            source, input_name = "release-npy", "input.npy"
+        return self._create_demo(hand, lambda path: atomic_write(path, lambda f: f.write(data)), input_name,
+                                 source=source, task=task_obj.name, prompt=prompt or task_obj.prompt,
+                                 name=name or Path(label).stem, tool_offset=(0.0, 0.0, 0.0), layout=None)
+
+    def import_demo_from_videos(self, videos: dict[str, bytes], rig_id: str, task: str,
+                                prompt: str | None = None) -> JobInfo:
+        """Multi-view videos -> keypoints. Needs the capture pipeline (per-view hand
+        estimation and triangulation), which demodiffusion_core does not have yet."""
+        self.get_rig(rig_id)
+        raise UnavailableError("processing multi-view videos needs the capture pipeline (per-view hand estimation "
+                               "and triangulation), which this build of demodiffusion_core does not include; "
+                               "import triangulated keypoints (.npy/.npz) instead")
+
+    def create_simulated_demo(self, task: str, seed: int) -> JobInfo:
+        """A synthetic human demo of `task` (the `human` seed stream, `seed`), as a job
+        whose result is `{"demo_id": ...}`."""
+        from demodiffusion_core.sim.tasks import make_task
+
+        task_obj = make_task(task)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValidationError(f"seed: {seed!r}, expected a non-negative integer")
+
+        def job(ctx: JobContext) -> dict:
+            ctx.progress(0.1, f"synthesizing a human demo of {task_obj.name}")
+            info = self._simulated_demo(task_obj.name, seed)
+            return {"demo_id": info.id}
+
+        return self.jobs.submit("simulate-demo", job, message=f"queued: simulated demo of {task_obj.name}")
+
+    def edit_demo(self, demo_id: str, edits: DemoEdits | DemoEditsPatch) -> DemoInfo:
+        """Replace the demo's edits (a patch changes only the fields it gives). The
+        edited demo is derived first; nothing is written if that fails."""
+        with self._write_lock:
+            current = self.get_demo(demo_id)
+            new = edits.apply(current.edits) if isinstance(edits, DemoEditsPatch) else DemoEdits.model_validate(edits)
+            derived = self._derive(demo_id, new)
+            folder = self.storage.folder("demos", demo_id)
+            history = read_json(folder / "edits.json")
+            history.append({"at": now_iso(), "edits": new.model_dump()})
+            derived.robot_demo.save(folder / "retargeted.npz")
+            write_json(folder / "edits.json", history)
+            info = self._demo_info(derived, current.id, current.created_at)
+            self.storage.put("demos", demo_id, info.model_dump())
+            return info
+
+    def delete_demo(self, demo_id: str) -> None:
+        """Remove the demo's folder and index row; its rollouts and their logs stay."""
+        with self._write_lock:
+            self.get_demo(demo_id)
+            self.storage.delete("demos", demo_id)
+            self.storage.remove_folder("demos", demo_id)
+            self._derived.drop(lambda key: key[0] == demo_id)
+            self._plans.drop(lambda key: key[0] == demo_id)
+
+    def demo_data(self, demo_id: str) -> DemoData:
+        info = self.get_demo(demo_id)
+        d = self._derive(demo_id, info.edits)
+        return DemoData(info=info, hand=d.hand, robot_demo=d.robot_demo, task=d.meta["task"], layout=d.meta["layout"])
+
+    def preview(self, demo_id: str, method: str = "demodiffusion", noise_level: float = 0.3, seed: int = 0) -> Preview:
+        """Retargeted vs refined TCP paths of the demo in its scene (see core `preview`).
+        method "kinematic" forces k = 0, "policy" k = 1."""
+        if method not in METHODS:
+            raise ValidationError(f"method: {method!r}, expected one of {', '.join(METHODS)}")
+        k = check_unit_interval("noise_level", noise_level)
+        k = {"kinematic": 0.0, "policy": 1.0}.get(method, k)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValidationError(f"seed: {seed!r}, expected a non-negative integer")
+        info = self.get_demo(demo_id)
+        policy, _, _ = self._get_policy()
+        plan = self._plan(demo_id, info.edits, policy)
+        result = run_preview(plan, policy, k, seed, solver=self._solver())
+        return Preview(
+            demo_id=demo_id, method=method, noise_level=k, seed=seed,  # type: ignore[arg-type]
+            timestamps=result.timestamps.tolist(), retargeted_tcp=result.retargeted_tcp.tolist(),
+            refined_tcp=result.refined_tcp.tolist(), retargeted_gripper=result.retargeted_gripper.tolist(),
+            refined_gripper=result.refined_gripper.tolist(), chunks=plan.num_chunks, seconds=result.seconds,
+        )
+
+    # ------------------------------------------------------------------ demo internals
+
+    def _check_size(self, size: int, what: str) -> None:
+        if size > self.config.max_upload_bytes:
+            raise PayloadTooLargeError(f"{what}: {size} bytes, expected at most {self.config.max_upload_bytes} bytes")
+
+    def _create_demo(self, hand: HandTrajectory, write_input, input_name: str, *, source: str, task: str,  # noqa: ANN001
+                     prompt: str, name: str, tool_offset: tuple[float, float, float], layout: dict | None) -> DemoInfo:
+        """Retarget (which validates), then store folder + index row; nothing on failure."""
+        from demodiffusion_core.sim.task import layout_to_dict
+        from demodiffusion_core.sim.tasks import make_task
+
+        if layout is None:
+            layout = layout_to_dict(make_task(task).nominal_layout())
+        demo_id = self.storage.new_id("demos")
+        created = now_iso()
+        meta = {"id": demo_id, "name": str(name)[:200], "task": task, "prompt": str(prompt)[:500], "source": source,
+                "created_at": created, "input": input_name, "rate_hz": hand.rate_hz, "input_frames": hand.num_frames,
+                "tool_offset": list(tool_offset), "layout": layout}
+        edits = DemoEdits()
+        robot_demo = retarget_to_robot(apply_edits(hand, edits), self._retarget_params(meta, edits), self._solver())
+        derived = _Derived(meta, edits, hand, robot_demo)
+        info = self._demo_info(derived, demo_id, created)
+        with self._write_lock:
+            incoming = self.storage.incoming("demos", demo_id)
+            try:
+                write_input(incoming / input_name)
+                write_json(incoming / "demo.json", meta)
+                write_json(incoming / "edits.json", [{"at": created, "edits": edits.model_dump()}])
+                robot_demo.save(incoming / "retargeted.npz")
+                self.storage.commit_folder("demos", demo_id, incoming)
+            except BaseException:
+                import shutil
+
+                shutil.rmtree(incoming, ignore_errors=True)
+                raise
+            self.storage.put("demos", demo_id, info.model_dump(), created_at=created)
+        self._derived.put((demo_id, edits.model_dump_json()), derived)
+        return info
+
+    def _simulated_demo(self, task: str, seed: int) -> DemoInfo:
+        from demodiffusion_core.sim.episodes import episode_seed_sequence
+        from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
+        from demodiffusion_core.sim.task import layout_to_dict
+        from demodiffusion_core.sim.tasks import make_task
+
+        params = HumanDemoParams()
+        human = synthesize_demo(make_task(task), params, np.random.default_rng(episode_seed_sequence(task, seed, "human")))
+        return self._create_demo(human.hand, lambda path: save_npz(human.hand, path), "input.npz", source="simulated",
+                                 task=task, prompt=make_task(task).prompt, name=f"{task} (synthetic human, seed {seed})",
+                                 tool_offset=tuple(float(v) for v in retarget_tool_offset(params)),
+                                 layout=layout_to_dict(human.layout))
+
+    @staticmethod
+    def _retarget_params(meta: dict, edits: DemoEdits) -> RetargetParams:
+        return RetargetParams(variant=edits.variant, close_threshold=edits.close_threshold, smoothing=edits.smoothing,
+                              tool_offset=tuple(meta["tool_offset"]))
+
+    def _derive(self, demo_id: str, edits: DemoEdits) -> _Derived:
+        """The demo with `edits` applied, retargeted (cached per demo and edits)."""
+        key = (demo_id, edits.model_dump_json())
+        cached = self._derived.get(key)
+        if cached is not None:
+            return cached
+        folder = self.storage.folder("demos", demo_id)
+        if not folder.is_dir():
+            raise NotFoundError(f"demo {demo_id!r} does not exist")
+        meta = read_json(folder / "demo.json")
+        path = folder / meta["input"]
+        raw = path.read_bytes()
+        hand = load_npz(raw, label=path.name)[0] if meta["input"].endswith(".npz") else \
+            load_release_npy(raw, rate_hz=meta["rate_hz"], label=path.name)[0]
+        robot_demo = retarget_to_robot(apply_edits(hand, edits), self._retarget_params(meta, edits), self._solver())
+        derived = _Derived(meta, edits, apply_edits(hand, edits), robot_demo)
+        self._derived.put(key, derived)
+        return derived
+
+    def _demo_info(self, d: _Derived, demo_id: str, created_at: str) -> DemoInfo:
+        r = d.robot_demo.retargeted
+        return DemoInfo(id=demo_id, name=d.meta["name"], task=d.meta["task"], prompt=d.meta["prompt"],
+                        source=d.meta["source"], frames=r.num_frames, rate_hz=r.rate_hz,
+                        duration_s=float(r.timestamps[-1] - r.timestamps[0]), edits=d.edits, created_at=created_at,
+                        summary=d.robot_demo.summary())
+
+    def _plan(self, demo_id: str, edits: DemoEdits, policy: DiffusionPolicy) -> PreviewPlan:
+        key = (demo_id, edits.model_dump_json(), policy.config.horizon, policy.config.n_obs_steps)
+        plan = self._plans.get(key)
+        if plan is None:
+            d = self._derive(demo_id, edits)
+            object_state, prompt = self._initial_scene_state(d)
+            plan = plan_preview(d.robot_demo, object_state, prompt, horizon=policy.config.horizon,
+                                n_obs_steps=policy.config.n_obs_steps, open_loop=self.config.open_loop,
+                                solver=self._solver())
+            self._plans.put(key, plan)
+        return plan
+
+    @staticmethod
+    def _initial_scene_state(d: _Derived) -> tuple[np.ndarray, str]:
+        """(11,) object state of the demo's scene at reset, and the task's prompt."""
+        from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
+        from demodiffusion_core.sim.tasks import make_task
+
+        env = TaskEnv(make_task(d.meta["task"]), layout_from_dict(d.meta["layout"]))
+        try:
+            obs = env.reset(d.robot_demo.ik.joints.q[0])
+            return np.array(obs.object_state), obs.prompt
+        finally:
+            env.close()
+
+    # ================================================================== examples
+
+    def _seed_examples_job(self, ctx: JobContext) -> dict:
+        """The real release closelaptop demo and one synthetic demo per task; examples
+        already present (an interrupted earlier run) are not made twice."""
+        from importlib import resources
+
+        from demodiffusion_core.sim.tasks import TASK_CLASSES
+
+        names = {d.name for d in self.list_demos()}
+        created = []
+        steps = 1 + len(TASK_CLASSES)
+        filename, task = RELEASE_EXAMPLE
+        name = f"{Path(filename).stem} (release)"
+        if name not in names:
+            ctx.progress(0.0, f"importing the release demo {filename}")
+            data = (resources.files("demodiffusion_core") / "data" / filename).read_bytes()
+            created.append(self.import_demo(data, filename, task, name=name).id)
+        for i, task_name in enumerate(TASK_CLASSES, start=1):
+            ctx.check_cancelled()
+            if f"{task_name} (synthetic human, seed 0)" in names:
+                continue
+            ctx.progress(i / steps, f"synthesizing a human demo of {task_name}")
+            created.append(self._simulated_demo(task_name, 0).id)
+        write_json(self.storage.data_dir / EXAMPLES_MARKER, {"created_at": now_iso(), "demo_ids": created})
+        return {"demo_ids": created}
+
+    # ================================================================== rollouts
+
+    def start_rollout(self, request: RolloutRequest) -> tuple[JobInfo, str]:
+        """Queue a rollout on its robot's lane; returns (job, rollout_id) at once."""
+        request = RolloutRequest.model_validate(request)
+        info = self.get_demo(request.demo_id)
+        derived = self._derive(request.demo_id, info.edits)
+        needs_policy = request.method != "kinematic"
+        policy = self._get_policy()[0] if needs_policy else None
+        config = ExecutorConfig(method=request.method, noise_level=request.noise_level, seed=request.seed,
+                                horizon=policy.config.horizon if policy else 10, open_loop=self.config.open_loop)
+        rollout_id = self.storage.new_id("rollouts")
+        job_id = self.storage.new_id("jobs")
+        record = RolloutInfo(id=rollout_id, demo_id=request.demo_id, method=request.method,
+                             noise_level=config.noise_level, seed=request.seed, robot=request.robot, state="queued",
+                             job_id=job_id, created_at=now_iso())
+        with self._write_lock:
+            folder = self.storage.commit_folder("rollouts", rollout_id, self.storage.incoming("rollouts", rollout_id))
+            self.storage.put("rollouts", rollout_id, record.model_dump(), state="queued")
+
+        def job(ctx: JobContext) -> dict:
+            return self._run_rollout(ctx, rollout_id, folder, derived, config, request)
+
+        job_info = self.jobs.submit("rollout", job, lane=f"robot:{request.robot}", job_id=job_id,
+                                    message=f"queued on robot {request.robot}")
+        return job_info, rollout_id
+
+    def _run_rollout(self, ctx: JobContext, rollout_id: str, folder: Path, d: _Derived, config: ExecutorConfig,
+                     request: RolloutRequest) -> dict:
+        from demodiffusion_core.logs.rollout_log import RolloutLogger, RolloutMetadata
+        from demodiffusion_core.rollout import execute
+        from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
+        from demodiffusion_core.sim.tasks import make_task
+
+        self.storage.update("rollouts", rollout_id, state="running")
+        policy, digest = (None, "none (kinematic)")
+        if config.noise_level > 0:
+            policy, digest, _ = self._get_policy()
+        total = max(d.robot_demo.retargeted.num_frames - 1, 1)
+        steps = 0
+        mcap = folder / "rollout.mcap"
+        env = TaskEnv(make_task(d.meta["task"]), layout_from_dict(d.meta["layout"]))
+        try:
+            solver = self._solver()
+            metadata = RolloutMetadata(method=config.method, noise_level=config.noise_level, seed=config.seed,
+                                       policy_hash=digest, code_version=self._version or "unknown",
+                                       demo_id=request.demo_id, task=d.meta["task"], robot=request.robot,
+                                       rollout_id=rollout_id)
+            with RolloutLogger(mcap, metadata=metadata, model=solver.model, env=env, demo=d.robot_demo, hand=d.hand,
+                               image_every=self.config.image_every) as logger:
+                def on_step(obs: object) -> None:
+                    nonlocal steps
+                    ctx.check_cancelled()
+                    logger.on_step(obs)
+                    if steps % self.config.frame_every == 0:
+                        self._frames.put(rollout_id, env.robot.render(FRAME_CAMERA))
+                    steps += 1
+                    ctx.progress((steps - 1) / total, f"step {steps - 1} of {total}")
+
+                ctx.progress(0.0, "running")
+                episode = execute(env, d.robot_demo, config, policy, solver, on_step=on_step,
+                                  on_replan=logger.on_replan)
+                logger.finish(episode)
+        except BaseException as exc:
+            from server.errors import Cancelled
+
+            state = "cancelled" if isinstance(exc, Cancelled) else "failed"
+            self.storage.update("rollouts", rollout_id, state=state, steps=max(steps - 1, 0),
+                                error=None if state == "cancelled" else f"{type(exc).__name__}: {exc}",
+                                mcap_bytes=mcap.stat().st_size if mcap.exists() else 0)
+            raise
+        finally:
+            env.close()
+        result = {"success": episode.success, "steps": episode.steps, "seconds": episode.seconds,
+                  "sim_steps_per_s": episode.steps / episode.seconds if episode.seconds > 0 else 0.0,
+                  "replans": len(episode.replans),
+                  "plan_ms_mean": 1e3 * float(np.mean([r.plan_seconds for r in episode.replans])),
+                  "task": d.meta["task"], "method": config.method, "noise_level": config.noise_level,
+                  "seed": config.seed, "policy_hash": digest, "demo_id": request.demo_id}
+        write_json(folder / "result.json", result)
+        self.storage.update("rollouts", rollout_id, state="succeeded", success=episode.success, steps=episode.steps,
+                            seconds=episode.seconds, sim_steps_per_s=result["sim_steps_per_s"],
+                            mcap_bytes=mcap.stat().st_size)
+        return {"rollout_id": rollout_id} | result
+
+    def list_rollouts(self) -> list[RolloutInfo]:
+        return [self._rollout_info(d) for d in self.storage.list("rollouts")]
+
+    def get_rollout(self, rollout_id: str) -> RolloutInfo:
+        return self._rollout_info(self.storage.get("rollouts", rollout_id, "rollout"))
+
+    def _rollout_info(self, data: dict) -> RolloutInfo:
+        info = RolloutInfo.model_validate(data)
+        if info.state == "running":  # the log grows while it runs
+            path = self.storage.folder("rollouts", info.id) / "rollout.mcap"
+            info = info.model_copy(update={"mcap_bytes": path.stat().st_size if path.exists() else 0})
+        return info
+
+    def rollout_mcap_path(self, rollout_id: str) -> Path:
+        info = self.get_rollout(rollout_id)
+        path = self.storage.folder("rollouts", rollout_id) / "rollout.mcap"
+        if not path.is_file():
+            raise NotFoundError(f"rollout {rollout_id} has no MCAP log yet (state {info.state})")
+        return path
+
+    def rollout_frame(self, rollout_id: str) -> np.ndarray | None:
+        """The latest policy-camera image (H, W, 3) uint8 of a rollout this process ran."""
+        check_id(rollout_id, "rollout id")
+        return self._frames.get(rollout_id)
+
+    # ================================================================== jobs
+
+    def get_job(self, job_id: str) -> JobInfo:
+        return self.jobs.get(job_id)
+
+    def list_jobs(self) -> list[JobInfo]:
+        return self.jobs.list()
+
+    def cancel_job(self, job_id: str) -> JobInfo:
+        return self.jobs.cancel(job_id)
+
+    def wait_job(self, job_id: str, timeout: float = 120.0) -> JobInfo:
+        """Block until the job finishes (scripts, tests, benchmarks)."""
+        return self.jobs.wait(job_id, timeout)
+
+    # ================================================================== rigs
+
+    def add_rig(self, data: bytes, name: str | None = None) -> RigInfo:
+        """Store a camera rig (the `capture.rig` JSON format), validated first."""
+        from demodiffusion_core.capture.rig import load_rig
+
+        self._check_size(len(data), "rig")
+        rig = load_rig(data)
+        rig_id = self.storage.new_id("rigs")
+        info = RigInfo(id=rig_id, name=(name or "rig")[:200], cameras=list(rig.names), created_at=now_iso(),
+                       report=None, rig=rig.to_dict())
+        with self._write_lock:
+            incoming = self.storage.incoming("rigs", rig_id)
+            write_json(incoming / "rig.json", rig.to_dict())
+            self.storage.commit_folder("rigs", rig_id, incoming)
+            self.storage.put("rigs", rig_id, info.model_dump())
+        return info
+
+    def get_rig(self, rig_id: str) -> RigInfo:
+        return RigInfo.model_validate(self.storage.get("rigs", rig_id, "rig"))
+
+    def list_rigs(self) -> list[RigInfo]:
+        return [RigInfo.model_validate(d) for d in self.storage.list("rigs")]
+
+    def calibrate_rig(self, images: dict[str, list[bytes]], board: dict, name: str | None = None) -> JobInfo:
+        """ChArUco calibration of a rig from images. Not in this build of the core."""
+        raise UnavailableError("rig calibration needs the ChArUco calibration pipeline, which this build of "
+                               "demodiffusion_core does not include; upload a calibrated rig JSON instead")
+
+
+def _with_policy_path(config: ServiceConfig, path: Path) -> ServiceConfig:
+    import dataclasses
+
+    return dataclasses.replace(config, policy_path=path)
+
