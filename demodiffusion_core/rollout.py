@@ -118,11 +118,14 @@ def execute(
     policy: DiffusionPolicy | None = None,
     solver: IKSolver | None = None,
     on_step: Callable[[EnvObservation], None] | None = None,
+    on_replan: Callable[[ReplanRecord], None] | None = None,
 ) -> Episode:
     """Run one closed-loop episode of `config.method` on `env`, following `demo`.
 
     `on_step(obs)` is called after the reset and after every control step (to render,
-    log or read extra state while the episode runs)."""
+    log or read extra state while the episode runs); `on_replan(record)` right after
+    each re-plan, before its actions run. An exception raised by either (a cancelled
+    job) propagates at once: no further step is taken."""
     if config.noise_level > 0 and policy is None:
         raise ValidationError(f"method {config.method} needs a policy")
     if policy is not None and policy.config.horizon != config.horizon:
@@ -154,13 +157,15 @@ def execute(
         executed = refined[:n].copy()
         if config.binarize_gripper:
             executed[:, GRIPPER] = (executed[:, GRIPPER] >= GRIPPER_CLOSE_AT).astype(np.float64)
-        record_obs = obs
+        record = ReplanRecord(t, obs, retargeted, refined, executed, plan_seconds)
+        if on_replan is not None:
+            on_replan(record)
         for action in executed:
             obs = env.step(action)
             if on_step is not None:
                 on_step(obs)
             history.append(features(obs))
             path.append(obs.robot.tcp_pose[:3, 3].copy())
-        replans.append(ReplanRecord(t, record_obs, retargeted, refined, executed, plan_seconds))
+        replans.append(record)
         t += n
     return Episode(config, tuple(replans), np.asarray(path), bool(env.success()), time.perf_counter() - start)
