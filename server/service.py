@@ -73,7 +73,7 @@ class ServiceConfig:
     seed_examples: bool = True
     open_loop: int = 8
     image_every: int = 4
-    frame_every: int = 2
+    frame_every: int = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,7 +123,7 @@ def apply_edits(hand: HandTrajectory, edits: DemoEdits) -> HandTrajectory:
     T = hand.num_frames
     keep = T - edits.trim_start - edits.trim_end
     if keep < 2:
-        raise ValidationError(f"trim_start {edits.trim_start} + trim_end {edits.trim_end} leave {keep} of {T} frames; "
+        raise ValidationError(f"trim_start {edits.trim_start} + trim_end {edits.trim_end} leave {max(keep, 0)} of {T} frames; "
                               "expected at least 2 frames to remain")
     sl = slice(edits.trim_start, T - edits.trim_end)
     kp, valid, conf = hand.keypoints[sl], hand.valid[sl], hand.confidence[sl]
@@ -510,7 +510,7 @@ class StudioService:
         from demodiffusion_core.sim.tasks import make_task
 
         self.storage.update("rollouts", rollout_id, state="running")
-        policy, digest = (None, "none (kinematic)")
+        policy, digest = (None, "")
         if config.noise_level > 0:
             policy, digest, _ = self._get_policy()
         total = max(d.robot_demo.retargeted.num_frames - 1, 1)
@@ -520,9 +520,10 @@ class StudioService:
         try:
             solver = self._solver()
             metadata = RolloutMetadata(method=config.method, noise_level=config.noise_level, seed=config.seed,
-                                       policy_hash=digest, code_version=self._version or "unknown",
-                                       demo_id=request.demo_id, task=d.meta["task"], robot=request.robot,
-                                       rollout_id=rollout_id)
+                                       task=d.meta["task"], demo_id=request.demo_id, policy_hash=digest,
+                                       code_version=self._version or "", horizon=config.horizon,
+                                       open_loop=config.open_loop,
+                                       extra=(("robot", request.robot), ("rollout_id", rollout_id)))
             with RolloutLogger(mcap, metadata=metadata, model=solver.model, env=env, demo=d.robot_demo, hand=d.hand,
                                image_every=self.config.image_every) as logger:
                 def on_step(obs: object) -> None:
