@@ -34,7 +34,7 @@ from types import TracebackType
 from typing import Any, Iterator, Mapping
 
 import numpy as np
-from mcap.exceptions import EndOfFile, McapError
+from mcap.exceptions import EndOfFile
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -436,7 +436,7 @@ def _records(data: bytes, prefix: int, path: Path) -> Iterator[Any]:
         # of the prefix, and damage anywhere else
         if not body.ended_at_record_boundary():
             raise McapLogError(f"{path}: damaged MCAP record (a record is shorter than its length field)") from exc
-    except (McapError, ValueError, struct.error, OSError) as exc:
+    except Exception as exc:  # noqa: BLE001 - zstd, lz4, struct, CRC: any failure inside whole records is damage
         raise McapLogError(f"{path}: damaged MCAP record ({type(exc).__name__}: {exc}); the file is corrupt, not only cut short") from exc
 
 
