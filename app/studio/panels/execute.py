@@ -1,0 +1,81 @@
+"""Execute panel: launch a rollout of the current demo with the Refine panel's method,
+s*/S and seed; a progress bar while it runs, the policy camera's view, then the result
+(success, steps, time).
+"""
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from app.studio.panels.common import StudioContext, job_failed
+from app.studio.panels.refine import RefinePanel
+from demodiffusion_core.errors import ValidationError
+from server.schemas import RolloutRequest
+
+#: How often the camera view and progress are refreshed while a rollout runs, seconds.
+POLL_S = 0.25
+
+
+def rollout_result(info) -> str:
+    """Markdown of a finished rollout."""
+    outcome = {True: "**success**", False: "**failure**", None: "no outcome"}[info.success]
+    return (f"{outcome} · {info.steps} steps in {info.seconds:.1f} s ({info.sim_steps_per_s:.0f} steps/s)  \n"
+            f"{info.method}, s*/S = {info.noise_level:.2f}, seed {info.seed} · rollout `{info.id}`")
+
+
+class ExecutePanel:
+    """The Execute folder of the GUI."""
+
+    def __init__(self, ctx: StudioContext, gui: viser.GuiApi, refine: RefinePanel) -> None:
+        self.ctx = ctx
+        self.refine = refine
+        with gui.add_folder("Execute"):
+            self.robot = gui.add_dropdown("Robot", ("sim",), initial_value="sim", hint="the MuJoCo Panda")
+            self.button = gui.add_button("Execute", color="green", icon=viser.Icon.PLAYER_PLAY)
+            self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            self.result = gui.add_markdown("Runs the current demo with the Refine settings.")
+            self.camera = gui.add_image(_blank(), label="Policy camera", visible=False)
+        self.button.on_click(ctx.guard("Execute", self._execute))
+
+    def _execute(self, event: viser.GuiEvent) -> None:
+        demo_id = self.ctx.selection.demo_id
+        if demo_id is None:
+            raise ValidationError("no demo selected; pick or record a demo first")
+        method = self.refine.method.value
+        request = RolloutRequest(demo_id=demo_id, method=method, noise_level=self.refine.noise_level,
+                                 seed=int(self.refine.seed.value), robot=self.robot.value)
+        job, rollout_id = self.ctx.service.start_rollout(request)
+        with self.ctx.lock:
+            self.ctx.selection.rollout_id = rollout_id
+        self.button.disabled = True
+        self.progress.value, self.progress.visible = 0.0, True
+        self.result.content = f"rollout `{rollout_id}`: {job.state}…"
+        self.ctx.emit("rollouts")
+        client = event.client
+        self.ctx.spawn("Rollout", lambda: self._follow(job.id, rollout_id, client), client)
+
+    def _follow(self, job_id: str, rollout_id: str, client: viser.ClientHandle | None) -> None:
+        def show(job) -> None:
+            self.progress.value = 100.0 * job.progress
+            self.result.content = f"rollout `{rollout_id}`: {job.state} · {job.message}"
+            frame = self.ctx.service.rollout_frame(rollout_id)
+            if frame is not None:
+                self.camera.image, self.camera.visible = frame, True
+
+        try:
+            job = self.ctx.wait_job(job_id, show, poll_s=POLL_S)
+        finally:
+            self.button.disabled = False
+            self.progress.visible = False
+        self.ctx.emit("rollouts")
+        if job.state != "succeeded":
+            self.result.content = f"rollout `{rollout_id}`: {job.state}"
+            raise job_failed(job)
+        info = self.ctx.service.get_rollout(rollout_id)
+        self.result.content = rollout_result(info)
+        self.ctx.notify(client, "Rollout finished", "success" if info.success else "the task was not completed",
+                        color="green" if info.success else "yellow")
+
+
+def _blank() -> np.ndarray:
+    return np.full((240, 320, 3), 235, dtype=np.uint8)

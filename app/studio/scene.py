@@ -1,0 +1,259 @@
+"""The studio's 3D scene: robot, task scene, cameras, hand and the two paths.
+
+What is drawn (node names in brackets; world = robot base frame, metres):
+- the Panda from its URDF (viser's `ViserUrdf`) [/robot], posed by `set_frame`;
+- the demo's task scene: the table and objects, MuJoCo geoms at their world poses
+  [/task/...], and a grid at the floor;
+- the capture cameras as frustums from the rig [/cameras/<name>];
+- the hand skeleton at the current time: keypoints and bones [/hand/...];
+- the retargeted TCP path dotted [/paths/retargeted], gripper-closed frames as larger
+  orange dots [/paths/retargeted_closed];
+- the refined TCP path solid [/paths/refined], gripper-closed segments thicker and
+  purple [/paths/refined_closed];
+- a faint cloud of base-policy samples [/paths/policy_samples] (the policy's prior);
+- the TCP's current pose [/tcp].
+
+All methods are thread-safe (timeline, preview worker and callbacks draw from their
+own threads). `refined_points` is the refined path as last drawn, for tests.
+"""
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import viser
+from viser.extras import ViserUrdf
+
+from app.studio.geoms import add_primitives, scene_primitives
+from app.studio.track import Track
+from demodiffusion_core.capture.rig import CameraRig
+from demodiffusion_core.robot.model import panda_urdf_path
+from demodiffusion_core.sim.capture_rig import rig_from_model
+from demodiffusion_core.sim.hand_model import CHAINS
+from demodiffusion_core.sim.scene import SceneConfig
+from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
+from demodiffusion_core.sim.tasks import make_task
+
+#: Bones of the hand skeleton: consecutive keypoints along each finger's chain, and
+#: the knuckle line (index, middle, ring, pinky bases).
+HAND_BONES: tuple[tuple[int, int], ...] = tuple(
+    (a, b) for chain in CHAINS for a, b in zip(chain[:-1], chain[1:])
+) + ((5, 9), (9, 13), (13, 17))
+#: A gripper command at or above this is drawn closed (the executor's binarization).
+CLOSED_AT = 0.5
+
+RETARGETED_RGB = (40, 110, 230)
+REFINED_RGB = (225, 70, 40)
+CLOSED_RGB = (245, 150, 20)
+REFINED_CLOSED_RGB = (140, 30, 160)
+HAND_RGB = (250, 200, 160)
+PRIOR_RGB = (150, 150, 150)
+
+
+def segments(points: np.ndarray) -> np.ndarray:
+    """(N - 1, 2, 3) line segments joining consecutive (N, 3) points."""
+    p = np.asarray(points, dtype=np.float32)
+    return np.stack([p[:-1], p[1:]], axis=1) if len(p) > 1 else np.zeros((0, 2, 3), np.float32)
+
+
+def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(rotation, dtype=np.float64).ravel())
+    return quat
+
+
+class StudioScene:
+    """The 3D view of one viser server (shared by every connected browser).
+
+    Args:
+        server: the viser server to draw into.
+        urdf_path: the Panda URDF (default: example-robot-data's, the project's one model).
+    """
+
+    def __init__(self, server: viser.ViserServer, urdf_path: Path | None = None) -> None:
+        self._server = server
+        self._scene = server.scene
+        self._lock = threading.RLock()
+        self._track: Track | None = None
+        self._task_nodes: list[viser.SceneNodeHandle] = []
+        self._camera_nodes: list[viser.SceneNodeHandle] = []
+        self.refined_points = np.zeros((0, 2, 3), np.float32)
+        self.redraws = 0
+        self.task_primitives = 0
+        self.shown_rig: CameraRig | None = None
+        self._scene.set_up_direction("+z")
+        self._scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5,
+                             position=(0.35, 0.0, SceneConfig().table.top_z - 0.75))
+        self.robot = ViserUrdf(server, urdf_path or panda_urdf_path(), root_node_name="/robot")
+        self.robot.update_cfg(np.zeros(8))
+        self._tcp = self._scene.add_frame("/tcp", axes_length=0.06, axes_radius=0.004, visible=False)
+        self._hand_points = self._scene.add_point_cloud(
+            "/hand/keypoints", np.zeros((1, 3), np.float32), HAND_RGB, point_size=0.012,
+            point_shape="circle", precision="float32", visible=False)
+        self._hand_bones = self._scene.add_line_segments(
+            "/hand/bones", np.zeros((1, 2, 3), np.float32), HAND_RGB, thickness=0.005, visible=False)
+        self._retargeted = self._points_node("/paths/retargeted", RETARGETED_RGB, 0.008)
+        self._retargeted_closed = self._points_node("/paths/retargeted_closed", CLOSED_RGB, 0.014)
+        self._prior = self._points_node("/paths/policy_samples", PRIOR_RGB, 0.004)
+        self._refined = self._segments_node("/paths/refined", REFINED_RGB, 0.004)
+        self._refined_closed = self._segments_node("/paths/refined_closed", REFINED_CLOSED_RGB, 0.009)
+
+    # ------------------------------------------------------------------ nodes
+
+    def _points_node(self, name: str, rgb: tuple[int, int, int], size: float) -> viser.PointCloudHandle:
+        return self._scene.add_point_cloud(name, np.zeros((1, 3), np.float32), rgb, point_size=size,
+                                           point_shape="circle", precision="float32", visible=False)
+
+    def _segments_node(self, name: str, rgb: tuple[int, int, int], thickness: float) -> viser.LineSegmentsHandle:
+        return self._scene.add_line_segments(name, np.zeros((1, 2, 3), np.float32), rgb,
+                                             thickness=thickness, visible=False)
+
+    @staticmethod
+    def _set_points(node: viser.PointCloudHandle, points: np.ndarray) -> None:
+        points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        points = points[np.isfinite(points).all(axis=1)]
+        node.visible = len(points) > 0
+        if len(points):
+            node.points = points
+
+    @staticmethod
+    def _set_segments(node: viser.LineSegmentsHandle, segs: np.ndarray) -> None:
+        segs = np.asarray(segs, dtype=np.float32).reshape(-1, 2, 3)
+        segs = segs[np.isfinite(segs).all(axis=(1, 2))]
+        node.visible = len(segs) > 0
+        if len(segs):
+            node.points = segs
+
+    # ------------------------------------------------------------------ task scene and rig
+
+    def show_task_scene(self, task: str, layout: dict) -> CameraRig:
+        """Draw `task`'s objects laid out as `layout` (a `layout_to_dict` dict).
+
+        Returns the scene's simulated capture rig (exact ground truth), to show when a
+        demo has no rig of its own."""
+        env = TaskEnv(make_task(task), layout_from_dict(layout))
+        try:
+            env.reset()
+            primitives = scene_primitives(env.model, env.data)
+            rig = rig_from_model(env.model, env.data)
+        finally:
+            env.close()
+        with self._lock, self._server.atomic():
+            for node in self._task_nodes:
+                node.remove()
+            self._task_nodes = add_primitives(self._scene, "/task", primitives)
+        self.task_primitives = len(primitives)
+        return rig
+
+    def show_rig(self, rig: CameraRig | None, scale: float = 0.12) -> None:
+        """Draw each camera of `rig` as a frustum with its name (none when rig is None)."""
+        self.shown_rig = rig
+        with self._lock, self._server.atomic():
+            for node in self._camera_nodes:
+                node.remove()
+            self._camera_nodes = []
+            for cam in rig.cameras if rig is not None else ():
+                fov = 2.0 * np.arctan2(cam.height / 2.0, float(cam.K[1, 1]))
+                pose = dict(position=tuple(cam.T_world_cam[:3, 3]), wxyz=tuple(_quat_wxyz(cam.T_world_cam[:3, :3])))
+                self._camera_nodes.append(self._scene.add_camera_frustum(
+                    f"/cameras/{cam.name}", fov=float(fov), aspect=cam.width / cam.height, scale=scale,
+                    thickness=0.004, color=(60, 60, 60), **pose))
+                self._camera_nodes.append(self._scene.add_label(
+                    f"/cameras/{cam.name}_label", cam.name, position=pose["position"]))
+
+    # ------------------------------------------------------------------ paths
+
+    def show_paths(
+        self,
+        retargeted_tcp: np.ndarray,
+        retargeted_closing: np.ndarray,
+        refined_tcp: np.ndarray | None = None,
+        refined_closing: np.ndarray | None = None,
+        policy_samples: list[np.ndarray] | None = None,
+    ) -> None:
+        """Draw the retargeted path (dotted) and, if given, the refined one (solid).
+
+        Args:
+            retargeted_tcp: (T, 3) metres; retargeted_closing: (T,) in [0, 1].
+            refined_tcp: (T', 3) metres; refined_closing: (T',) in [0, 1].
+            policy_samples: (n, 3) paths of base-policy samples (the faint cloud).
+        """
+        ret = np.asarray(retargeted_tcp, dtype=np.float32).reshape(-1, 3)
+        ret_closed = np.asarray(retargeted_closing, dtype=np.float64).reshape(-1) >= CLOSED_AT
+        with self._lock, self._server.atomic():
+            self._set_points(self._retargeted, ret)
+            self._set_points(self._retargeted_closed, ret[ret_closed])
+            if refined_tcp is not None:
+                self._draw_refined(refined_tcp, refined_closing)
+            if policy_samples is not None:
+                samples = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
+                self._set_points(self._prior, np.concatenate(samples) if samples else np.zeros((0, 3)))
+
+    def show_refined(self, refined_tcp: np.ndarray, refined_closing: np.ndarray | None,
+                     policy_samples: list[np.ndarray] | None = None) -> None:
+        """Redraw only the refined path (and the prior cloud): what the s*/S slider changes."""
+        with self._lock, self._server.atomic():
+            self._draw_refined(refined_tcp, refined_closing)
+            if policy_samples is not None:
+                samples = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
+                self._set_points(self._prior, np.concatenate(samples) if samples else np.zeros((0, 3)))
+
+    def _draw_refined(self, refined_tcp: np.ndarray, refined_closing: np.ndarray | None) -> None:
+        ref = np.asarray(refined_tcp, dtype=np.float32).reshape(-1, 3)
+        segs = segments(ref)
+        self._set_segments(self._refined, segs)
+        if refined_closing is not None and len(segs):
+            closed = np.asarray(refined_closing, dtype=np.float64).reshape(-1) >= CLOSED_AT
+            self._set_segments(self._refined_closed, segs[closed[:-1] & closed[1:]])
+        else:
+            self._set_segments(self._refined_closed, np.zeros((0, 2, 3)))
+        self.refined_points = segs
+        self.redraws += 1
+
+    def hide_refined(self) -> None:
+        with self._lock:
+            self._refined.visible = False
+            self._refined_closed.visible = False
+            self._prior.visible = False
+            self.refined_points = np.zeros((0, 2, 3), np.float32)
+
+    # ------------------------------------------------------------------ the timeline
+
+    @property
+    def track(self) -> Track | None:
+        return self._track
+
+    def set_track(self, track: Track | None) -> None:
+        """What `set_frame` shows; the robot goes to the first frame."""
+        with self._lock:
+            self._track = track
+            if track is None:
+                self._tcp.visible = False
+                self._hand_points.visible = self._hand_bones.visible = False
+                return
+        self.set_frame(0)
+
+    def set_frame(self, index: int) -> int:
+        """Pose the robot, the TCP marker and the hand at frame `index` of the track
+        (clamped); returns the frame shown."""
+        with self._lock:
+            track = self._track
+            if track is None:
+                return 0
+            i = int(np.clip(index, 0, track.num_frames - 1))
+            with self._server.atomic():
+                self.robot.update_cfg(np.append(track.q[i], track.finger[i]))
+                self._tcp.position = tuple(track.tcp[i])
+                self._tcp.visible = True
+                self._draw_hand(None if track.hand is None else track.hand[i])
+            return i
+
+    def _draw_hand(self, keypoints: np.ndarray | None) -> None:
+        if keypoints is None or not np.isfinite(keypoints).any():
+            self._hand_points.visible = self._hand_bones.visible = False
+            return
+        bones = np.array([[keypoints[a], keypoints[b]] for a, b in HAND_BONES])
+        self._set_points(self._hand_points, keypoints)
+        self._set_segments(self._hand_bones, bones)
