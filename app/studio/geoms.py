@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import demodiffusion_core.sim  # noqa: F401  (first: it selects headless EGL before mujoco loads)
 import mujoco
 import numpy as np
 import viser

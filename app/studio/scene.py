@@ -21,6 +21,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import demodiffusion_core.sim  # noqa: F401  (first: it selects headless EGL before mujoco loads)
 import mujoco
 import numpy as np
 import viser

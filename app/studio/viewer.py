@@ -41,8 +41,8 @@ class StudioViewer:
     def __init__(self, service: Any, server: viser.ViserServer, *, api_url: str | None = None,
                  debounce_s: float = 0.06) -> None:
         self.server = server
-        server.gui.configure_theme(control_layout="collapsible", control_width="large", show_share_button=False,
-                                   titlebar_content=None, brand_color=(225, 70, 40))
+        server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(225, 70, 40))
+        server.gui.main_panel.dock_right()
         server.gui.set_panel_label("DemoDiffusion Studio")
         server.initial_camera.position = (1.6, -1.3, 1.1)
         server.initial_camera.look_at = (0.45, 0.0, 0.15)

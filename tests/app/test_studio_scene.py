@@ -1,0 +1,170 @@
+"""The studio viewer, server side (no browser): a real viser server over a real
+StudioService on a temp folder, with the authors' closelaptop demo.
+
+References: our own retargeting of the release file for the drawn paths, pinocchio FK
+for the robot viser poses (yourdfpy's FK of the same URDF), the simulation's camera
+poses for the frustums, the service's own preview for the refined path, and the mcap
+library's reader for the replayed log.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from app.studio import launch_viewer
+from app.studio.scene import segments
+from app.studio.worker import LatestWins
+from demodiffusion_core.demo import retarget_to_robot
+from demodiffusion_core.hand.io import load_release_npy
+from demodiffusion_core.robot.model import PandaModel
+from demodiffusion_core.sim.scene import CAPTURE_CAMERAS
+from server.schemas import RolloutRequest
+from tests.app.studio_support import studio_service
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory, real_demo_path):
+    service, demo_id = studio_service(tmp_path_factory.mktemp("studio"), real_demo_path)
+    viewer = launch_viewer(service, port=0)
+    deadline = time.monotonic() + 30
+    while viewer.ctx.selection.demo_id is None and time.monotonic() < deadline:  # opens the demo by itself
+        time.sleep(0.05)
+    assert viewer.wait_idle(60)
+    yield viewer, service, demo_id
+    viewer.close()
+    service.close()
+
+
+def _refined_preview_segments(service, demo_id: str, k: float, seed: int = 0) -> np.ndarray:
+    preview = service.preview(demo_id, method="demodiffusion", noise_level=k, seed=seed)
+    return segments(np.asarray(preview.refined_tcp))
+
+
+def test_opens_the_real_demo_in_its_scene(studio, real_demo_path) -> None:
+    viewer, _, demo_id = studio
+    assert viewer.ctx.selection.demo_id == demo_id  # the release demo is opened first
+    scene = viewer.scene
+    hand, _ = load_release_npy(real_demo_path)
+    reference = retarget_to_robot(hand).retargeted
+    # the retargeted path, dotted: one point per frame, where our own retargeting puts it
+    drawn = np.asarray(scene._retargeted.points)
+    np.testing.assert_allclose(drawn, reference.tcp_poses[:, :3, 3], atol=1e-5)
+    closed = np.asarray(scene._retargeted_closed.points) if scene._retargeted_closed.visible else np.zeros((0, 3))
+    assert len(closed) == int((reference.gripper_closing >= 0.5).sum())
+    # the task scene: table, laptop base and lid (+ the keyboard inset)
+    assert scene.task_primitives >= 3
+    # the capture rig: the simulation's four cameras, at their poses
+    assert [c.name for c in scene.shown_rig.cameras] == list(CAPTURE_CAMERAS)
+    assert viewer.timeline.time.max == pytest.approx(reference.timestamps[-1], abs=1e-6)
+
+
+def test_robot_follows_the_timeline(studio) -> None:
+    viewer, _, _ = studio
+    track = viewer.scene.track
+    fk = PandaModel()
+    for t in (0.0, 5.0, 12.0):
+        viewer.timeline.time.value = t
+        i = track.frame_at(t)
+        # viser's URDF (yourdfpy) pose of the TCP frame vs pinocchio's FK of the same joints
+        urdf = viewer.scene.robot._urdf
+        np.testing.assert_allclose(urdf.get_transform("panda_hand_tcp", "panda_link0"), fk.fk(track.q[i]), atol=1e-6)
+        np.testing.assert_allclose(viewer.scene._tcp.position, track.tcp[i], atol=1e-9)
+        kp = track.hand[i]
+        np.testing.assert_allclose(np.asarray(viewer.scene._hand_points.points), kp[np.isfinite(kp).all(1)], atol=1e-6)
+
+
+def test_slider_redraws_the_refined_path(studio) -> None:
+    viewer, service, demo_id = studio
+    viewer.set_noise_level(0.0)
+    assert viewer.wait_idle(30)
+    at_zero = viewer.scene.refined_points.copy()
+    # k = 0 is kinematic retargeting: the refined path is the retargeted one
+    preview0 = service.preview(demo_id, method="demodiffusion", noise_level=0.0, seed=0)
+    np.testing.assert_allclose(at_zero, segments(np.asarray(preview0.retargeted_tcp)), atol=1e-6)
+    count = viewer.stats.total.summary()["count"]
+    viewer.set_noise_level(0.7)
+    assert viewer.wait_idle(30)
+    moved = viewer.scene.refined_points
+    assert np.abs(moved - at_zero).max() > 1e-3  # the path changed
+    np.testing.assert_allclose(moved, _refined_preview_segments(service, demo_id, 0.7), atol=1e-6)
+    assert viewer.stats.total.summary()["count"] == count + 1
+    assert viewer.refine.status.content.startswith("k = s*/S = **0.70**")
+
+
+def test_a_burst_of_slider_moves_draws_the_last_value(studio) -> None:
+    viewer, service, demo_id = studio
+    viewer.stats.clear()
+    values = np.round(np.linspace(0.2, 0.6, 12), 2)
+    for k in values:
+        viewer.set_noise_level(float(k))
+    assert viewer.wait_idle(30)
+    np.testing.assert_allclose(viewer.scene.refined_points, _refined_preview_segments(service, demo_id, values[-1]),
+                               atol=1e-6)
+    stats = viewer.stats.summary()
+    assert stats["dropped"] > 0  # stale requests were not computed
+    assert stats["total"]["count"] + stats["dropped"] == len(values)
+
+
+def test_backend_errors_become_notifications_and_the_ui_recovers(studio, monkeypatch) -> None:
+    viewer, service, demo_id = studio
+    errors_before = len(viewer.errors)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("preview backend down")
+
+    monkeypatch.setattr(service, "preview", broken)
+    viewer.set_noise_level(0.33)
+    assert viewer.wait_idle(30)
+    assert viewer.errors[errors_before:] == ["Preview: RuntimeError: preview backend down"]
+    monkeypatch.undo()
+    viewer.set_noise_level(0.34)
+    assert viewer.wait_idle(30)
+    np.testing.assert_allclose(viewer.scene.refined_points, _refined_preview_segments(service, demo_id, 0.34), atol=1e-6)
+    # a guarded GUI callback: a bad request is reported, never raised into viser
+    guarded = viewer.ctx.guard("Delete demo", lambda event: service.delete_demo("demo-000000000000"))
+    guarded(type("Event", (), {"client": None})())
+    assert viewer.errors[-1].startswith("Delete demo: NotFoundError")
+    assert service.get_demo(demo_id).id == demo_id  # nothing stored was touched
+
+
+def test_replay_of_a_rollout_follows_its_log(studio) -> None:
+    viewer, service, demo_id = studio
+    job, rollout_id = service.start_rollout(RolloutRequest(demo_id=demo_id, method="kinematic", seed=0))
+    assert service.wait_job(job.id, timeout=120).state == "succeeded"
+    viewer.rollouts.refresh()
+    assert viewer.rollouts.picker.selected_id is not None
+    track = viewer.rollouts.replay_rollout(rollout_id)
+    with open(service.rollout_mcap_path(rollout_id), "rb") as f:
+        joints = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/joint_states"])]
+    np.testing.assert_allclose(track.q, [j["q"] for j in joints], atol=1e-12)
+    np.testing.assert_allclose(viewer.scene.refined_points[:, 0], np.array([j["tcp_position"] for j in joints])[:-1],
+                               atol=1e-5)
+    assert viewer.timeline.source.content.startswith(f"**rollout {rollout_id}**")
+    viewer.timeline.time.value = track.duration
+    np.testing.assert_allclose(viewer.scene._tcp.position, track.tcp[-1], atol=1e-9)
+
+
+def test_latest_wins_runs_each_request_or_drops_it() -> None:
+    seen, errors = [], []
+
+    def handle(item):
+        time.sleep(0.02)
+        if item.request == "bad":
+            raise ValueError("bad request")
+        seen.append(item.request)
+
+    worker = LatestWins(handle, lambda item, exc: errors.append(str(exc)), debounce_s=0.05)
+    try:
+        worker.submit("bad")
+        assert worker.wait_idle(5)
+        for i in range(20):
+            worker.submit(i)
+        assert worker.wait_idle(5)
+    finally:
+        worker.close()
+    assert errors == ["bad request"]  # the worker survived the error
+    assert seen[-1] == 19 and len(seen) < 20 and seen == sorted(seen)
