@@ -352,8 +352,10 @@ def _triangulate_chunk(views: _Views, obs: np.ndarray, w: np.ndarray, config: Tr
     best = np.argmax(score, axis=1)
     found = np.isfinite(score[np.arange(N), best])
     mask = inl[np.arange(N), best] & found[:, None]
-    # Ambiguity: another proposal as well supported but by other views. Neither can be trusted.
+    # Ambiguity: another proposal as well supported, by other views, at another place (it
+    # reprojects far from the best proposal's inliers). Neither can be trusted.
     rival = own & (count == count[np.arange(N), best][:, None]) & np.any(inl != mask[:, None], axis=-1)
+    rival &= np.max(np.where(mask[:, None], np.nan_to_num(err, nan=np.inf), 0.0), axis=-1) > 2 * thr
     found &= ~rival.any(axis=1)
     mask &= found[:, None]
     X = _fit(views, outer, obs, w, mask, config)
