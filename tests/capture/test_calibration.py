@@ -1,0 +1,323 @@
+"""Calibration against synthetic ground truth: board views rendered in virtual cameras
+with known K, distortion and poses (`BoardViewRenderer`: exact homography warps, or a
+per-pixel remap through the distortion model)."""
+from __future__ import annotations
+
+import json
+import re
+
+import cv2
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from demodiffusion_core.capture.calibration import (
+    CalibrationError,
+    CalibrationOptions,
+    calibrate_intrinsics,
+    calibrate_rig,
+)
+from demodiffusion_core.capture.charuco import BoardViewRenderer, CharucoBoardSpec
+from demodiffusion_core.capture.rig import Camera
+from demodiffusion_core.errors import ValidationError
+
+SIZE = (640, 480)
+#: The issue's board (7x5, 40/30 mm, DICT_5X5_100) for single-camera intrinsics.
+BOARD = CharucoBoardSpec((7, 5), 0.04, 0.03, "DICT_5X5_100")
+#: A coarser board for the rig, legible from 0.7 m at 45-60 degrees of foreshortening.
+RIG_BOARD = CharucoBoardSpec((6, 5), 0.05, 0.0375, "DICT_4X4_50")
+K_TRUE = np.array([[612.0, 0.0, 322.4], [0.0, 608.5, 236.9], [0.0, 0.0, 1.0]])
+DIST_TRUE = np.array([-0.21, 0.06, 0.0007, -0.0004, 0.0])
+
+
+def board_pose_in_camera(spec: CharucoBoardSpec, centre_cam: np.ndarray, tilt: np.ndarray, spin_deg: float) -> np.ndarray:
+    """T_cam_board with the board's centre at `centre_cam`, tilted by the rotation vector `tilt` (deg)
+    and spun by `spin_deg` about its normal, facing the camera."""
+    R = Rotation.from_rotvec(np.radians(tilt)).as_matrix() @ Rotation.from_euler("z", spin_deg, degrees=True).as_matrix()
+    w, h = spec.size_m
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = centre_cam - R @ np.array([w / 2, h / 2, 0.0])
+    return T
+
+
+def intrinsics_poses(spec: CharucoBoardSpec, n: int, seed: int) -> list[np.ndarray]:
+    """`n` varied board poses: distances 0.45-0.8 m, off-centre, tilted 15-45 deg about varied axes."""
+    rng = np.random.default_rng(seed)
+    poses = []
+    for i in range(n):
+        z = rng.uniform(0.45, 0.8)
+        centre = np.array([rng.uniform(-0.18, 0.18) * z, rng.uniform(-0.13, 0.13) * z, z])
+        axis_angle = rng.uniform(0, 2 * np.pi)
+        tilt_deg = rng.uniform(15, 45) if i else 0.0
+        tilt = tilt_deg * np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0])
+        poses.append(board_pose_in_camera(spec, centre, tilt, rng.uniform(-25, 25)))
+    return poses
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """T_world_cam of an OpenCV camera (x right, y down, z forward) at `eye` looking at `target`."""
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = eye
+    return T
+
+
+def rig_truth() -> list[Camera]:
+    """Four cameras around a table spot at (0.5, 0, 0.05), 0.7 m away, 45-55 deg above it."""
+    target = np.array([0.5, 0.0, 0.05])
+    cams = []
+    for i, (az, el, f) in enumerate([(30, 50, 600), (-40, 45, 620), (150, 55, 590), (-140, 48, 610)]):
+        a, e = np.radians(az), np.radians(el)
+        eye = target + 0.7 * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+        K = np.array([[f, 0, 319.5 + 3 * i], [0, f * 1.002, 239.5 - 2 * i], [0, 0, 1]])
+        dist = DIST_TRUE * [0.5, 0.5, 1, 1, 0] if i == 1 else np.zeros(5)
+        cams.append(Camera(f"cam{i}", *SIZE, K, dist, look_at(eye, target)))
+    return cams
+
+
+def board_world_poses(spec: CharucoBoardSpec, n: int, seed: int) -> list[np.ndarray]:
+    """Board poses on and above the table, face up, tilted up to 25 deg and turned about z."""
+    rng = np.random.default_rng(seed)
+    w, h = spec.size_m
+    face_up = np.diag([1.0, -1.0, -1.0])  # board z (into the board) points down
+    poses = []
+    for i in range(n):
+        R = (Rotation.from_rotvec(np.radians(rng.uniform(-25, 25, 3) * [1, 1, 0])).as_matrix()
+             @ Rotation.from_euler("z", rng.uniform(-40, 40), degrees=True).as_matrix() @ face_up)
+        centre = np.array([0.5, 0.0, 0.05]) + [rng.uniform(-0.08, 0.08), rng.uniform(-0.08, 0.08), rng.uniform(-0.04, 0.1)]
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = centre - R @ np.array([w / 2, h / 2, 0.0])
+        poses.append(T)
+    return poses
+
+
+def render_rig_views(cams: list[Camera], boards: list[np.ndarray], spec: CharucoBoardSpec, close_views: int = 0,
+                     supersample: int = 3) -> tuple[dict[str, list[np.ndarray]], dict[str, list[np.ndarray]]]:
+    """(shared views of the world board poses, per camera `close_views` close-up views for its intrinsics)."""
+    views, close = {}, {}
+    for i, cam in enumerate(cams):
+        r = BoardViewRenderer(spec, cam.K, cam.dist, SIZE, supersample=supersample)
+        views[cam.name] = [r.render(cam.T_cam_world @ T) for T in boards]
+        close[cam.name] = [r.render(T) for T in intrinsics_poses(spec, close_views, seed=100 + i)]
+    return views, close
+
+
+def rotation_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(Ra.T @ Rb).magnitude()))
+
+
+@pytest.fixture(scope="module")
+def views_no_dist() -> list[np.ndarray]:
+    r = BoardViewRenderer(BOARD, K_TRUE, None, SIZE)
+    return [r.render(T) for T in intrinsics_poses(BOARD, 14, seed=3)]
+
+
+def test_intrinsics_recover_focal_length_without_distortion(views_no_dist) -> None:
+    seen = []
+    res = calibrate_intrinsics(views_no_dist, BOARD, progress=lambda f, m: seen.append(f))
+    fx, fy = res.K[0, 0], res.K[1, 1]
+    assert abs(fx / K_TRUE[0, 0] - 1) < 0.005 and abs(fy / K_TRUE[1, 1] - 1) < 0.005
+    assert np.allclose(res.K[:2, 2], K_TRUE[:2, 2], atol=2.0)
+    assert res.rms_px < 0.5
+    assert np.abs(res.dist[:4]).max() < 0.02
+    assert seen[-1] == 1.0 and all(0 <= a <= b <= 1 for a, b in zip(seen, seen[1:]))
+    # The report: every image is either used or rejected with a reason, and it is JSON-able.
+    assert len(res.views_used) + len(res.rejected) == len(views_no_dist)
+    assert len(res.view_errors) == len(res.views_used)
+    assert all(e.rms_px < 0.5 and e.corners >= 8 for e in res.view_errors)
+    d = json.loads(json.dumps(res.to_dict()))
+    assert set(d) >= {"K", "dist", "rms_px", "views_used", "views_rejected", "per_view", "coverage", "warnings"}
+    assert d["views_used"] == len(res.views_used) and d["rms_px"] == pytest.approx(res.rms_px)
+
+
+@pytest.mark.slow
+def test_intrinsics_recover_distortion() -> None:
+    r = BoardViewRenderer(BOARD, K_TRUE, DIST_TRUE, SIZE, supersample=3)
+    images = [r.render(T) for T in intrinsics_poses(BOARD, 16, seed=5)]
+    res = calibrate_intrinsics(images, BOARD, options=CalibrationOptions(fix_k3=True))
+    assert abs(res.K[0, 0] / K_TRUE[0, 0] - 1) < 0.005 and abs(res.K[1, 1] / K_TRUE[1, 1] - 1) < 0.005
+    assert res.rms_px < 0.5
+    # The fitted model maps the image like the true one: compare where both put points on a grid.
+    u, v = np.meshgrid(np.linspace(40, 600, 8), np.linspace(40, 440, 6))
+    rays = np.stack([(u.ravel() - 320) / 610, (v.ravel() - 240) / 610, np.ones(u.size)], 1)
+    true = Camera("t", *SIZE, K_TRUE, DIST_TRUE, np.eye(4)).project(rays)
+    fit = Camera("f", *SIZE, res.K, res.dist, np.eye(4)).project(rays)
+    assert np.abs(fit - true).max() < 1.0
+
+
+def test_bad_views_are_rejected_with_reasons(views_no_dist) -> None:
+    blank = np.full((480, 640), 128, np.uint8)
+    cut = views_no_dist[1].copy()
+    cut[:, 260:] = 128  # most of the board hidden: 4 corners left
+    # A wavy warp displaces corners by up to 4 px, inconsistently with any pinhole view.
+    y, x = np.mgrid[0:480, 0:640].astype(np.float32)
+    wavy = cv2.remap(views_no_dist[2], x + 4 * np.sin(2 * np.pi * y / 90), y + 4 * np.sin(2 * np.pi * x / 110),
+                     cv2.INTER_LINEAR)
+    images = [views_no_dist[0], cut, blank, wavy, *views_no_dist[3:]]
+    names = [f"img{i:02d}" for i in range(len(images))]
+    res = calibrate_intrinsics(images, BOARD, names=names)
+    reasons = {r.view: r.reason for r in res.rejected}
+    assert reasons["img02"] == "no board found"
+    assert re.fullmatch(r"only \d corners, need >= 8", reasons["img01"]), reasons
+    assert re.fullmatch(r"reprojection error \d+\.\d\d px > 1 px", reasons["img03"]), reasons
+    assert set(res.views_used) == set(names) - {"img01", "img02", "img03"}
+    assert res.rms_px < 0.5
+
+
+def test_no_board_names_the_images() -> None:
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (480, 640), dtype=np.uint8) for _ in range(3)]
+    with pytest.raises(CalibrationError, match=r"no ChArUco 7x5 .* found in any of the 3 images \(a, b, c\)"):
+        calibrate_intrinsics(images, BOARD, names=["a", "b", "c"])
+
+
+def test_too_few_views(views_no_dist) -> None:
+    with pytest.raises(CalibrationError, match=r"only 3 usable board views, need >= 4"):
+        calibrate_intrinsics(views_no_dist[:3], BOARD)
+    other = CharucoBoardSpec((7, 5), 0.04, 0.03, "DICT_6X6_100")
+    with pytest.raises(CalibrationError, match="found in any"):
+        calibrate_intrinsics(views_no_dist[:4], other)
+
+
+def test_mixed_image_sizes_are_refused(views_no_dist) -> None:
+    small = views_no_dist[1][:240, :320]
+    with pytest.raises(CalibrationError, match=r"images differ in size .*320x240"):
+        calibrate_intrinsics([views_no_dist[0], small, *views_no_dist[2:6]], BOARD)
+
+
+def test_coverage_and_tilt_warnings() -> None:
+    # Fronto-parallel views, all in the image centre: poor coverage, no tilt, few views.
+    r = BoardViewRenderer(BOARD, K_TRUE, None, SIZE)
+    poses = [board_pose_in_camera(BOARD, np.array([dx, 0.0, 0.9]), np.array([0.0, 0.0, 0.0]), spin)
+             for dx, spin in [(-0.02, 0), (0.0, 5), (0.02, -5), (0.01, 10), (-0.01, -10)]]
+    res = calibrate_intrinsics([r.render(T) for T in poses], BOARD)
+    text = " ".join(res.warnings)
+    assert "cells of a 4x4 image grid" in text and "row 1 col 1" in text
+    assert "never tilted" in text and "only 5 views" in text
+    assert res.coverage < 0.7
+
+
+def _pose_errors(rig, truth: list[Camera]) -> tuple[float, float]:
+    pos = max(np.linalg.norm(rig.camera(c.name).center - c.center) for c in truth)
+    rot = max(rotation_deg(rig.camera(c.name).T_world_cam[:3, :3], c.T_world_cam[:3, :3]) for c in truth)
+    return float(pos), float(rot)
+
+
+@pytest.fixture(scope="module")
+def rig_case():
+    truth = rig_truth()
+    boards = board_world_poses(RIG_BOARD, 12, seed=11)
+    views, close = render_rig_views(truth, boards, RIG_BOARD, close_views=12)
+    return truth, boards, views, close
+
+
+def test_rig_with_true_intrinsics_recovers_poses(rig_case) -> None:
+    truth, boards, views, _ = rig_case
+    names = [f"t{j:03d}" for j in range(len(boards))]
+    intr = {c.name: (c.K, c.dist) for c in truth}
+    steps = []
+    rig, report = calibrate_rig(views, RIG_BOARD, intr, boards[4], view_names=names, reference_view="t004",
+                                progress=lambda f, m: steps.append((f, m)))
+    pos, rot = _pose_errors(rig, truth)
+    assert pos < 0.002 and rot < 0.2, (pos, rot)
+    assert report.rms_px < 0.5 and report.rms_px <= report.initial_rms_px
+    assert rig.world == "robot_base" and rig.names == ("cam0", "cam1", "cam2", "cam3")
+    assert report.reference_view == "t004" and steps[-1][0] == 1.0
+    # Projection through the calibrated rig agrees with the true one (OpenCV model) on the board corners.
+    pts = (boards[0][:3, :3] @ RIG_BOARD.corner_points().T).T + boards[0][:3, 3]
+    for cam in truth:
+        assert np.abs(rig.camera(cam.name).project(pts) - cam.project(pts)).max() < 0.5
+    d = json.loads(json.dumps(report.to_dict()))
+    assert set(d["per_camera"]) == {"cam0", "cam1", "cam2", "cam3"}
+    assert all(v["views"] >= 3 and v["rms_px"] < 0.5 and v["intrinsics_rms_px"] is None for v in d["per_camera"].values())
+    assert sum(v["corners"] for v in d["per_camera"].values()) == sum(e["corners"] for e in d["per_view"])
+    assert d["views_used"] == names and d["views_rejected"] == []
+
+
+def test_two_stage_calibration_recovers_focal_lengths_and_poses(rig_case) -> None:
+    """The workflow: intrinsics per camera from close-up views, then the rig from shared views."""
+    truth, boards, views, close = rig_case
+    intr = {}
+    for cam in truth:
+        res = calibrate_intrinsics(close[cam.name], RIG_BOARD)
+        assert abs(res.K[0, 0] / cam.K[0, 0] - 1) < 0.005 and abs(res.K[1, 1] / cam.K[1, 1] - 1) < 0.005, (cam.name, res.K)
+        assert res.rms_px < 0.5
+        intr[cam.name] = (res.K, res.dist)
+    rig, report = calibrate_rig(views, RIG_BOARD, intr, boards[0])
+    pos, rot = _pose_errors(rig, truth)
+    assert pos < 0.002 and rot < 0.2, (pos, rot)
+    assert report.rms_px < 0.5
+
+
+def test_rig_intrinsics_from_shared_views_only(rig_case) -> None:
+    """Without intrinsics each camera is calibrated from its rig views; far, similar views are weak
+    for that, and the report says so (corner coverage)."""
+    truth, boards, views, _ = rig_case
+    rig, report = calibrate_rig(views, RIG_BOARD, None, boards[0])
+    assert report.rms_px < 0.5
+    for cam in truth:
+        s = report.per_camera[cam.name]
+        assert s.intrinsics_rms_px is not None and s.intrinsics_rms_px < 0.5
+        assert abs(rig.camera(cam.name).K[0, 0] / cam.K[0, 0] - 1) < 0.06
+    assert sum("cells of a 4x4 image grid" in w for w in report.warnings) == 4
+    assert all(any(w.startswith(f"camera {c.name}: corners cover") for w in report.warnings) for c in truth)
+
+
+@pytest.mark.slow
+def test_refining_intrinsics_in_the_adjustment_helps(rig_case) -> None:
+    truth, boards, views, _ = rig_case
+    fixed, _ = calibrate_rig(views, RIG_BOARD, None, boards[0])
+    refined, report = calibrate_rig(views, RIG_BOARD, None, boards[0], refine_intrinsics=True)
+    assert report.refined_intrinsics and report.rms_px < 0.5
+
+    def focal_error(rig) -> float:
+        return max(abs(rig.camera(c.name).K[0, 0] / c.K[0, 0] - 1) for c in truth)
+
+    assert focal_error(refined) < 0.5 * focal_error(fixed)
+    assert _pose_errors(refined, truth)[0] < 0.5 * _pose_errors(fixed, truth)[0]
+
+
+def test_rig_world_alignment_follows_the_board_pose(rig_case) -> None:
+    """Moving the stated board pose by G moves every camera by G: T_world_cam = T_world_board_ref T_board_cam."""
+    truth, boards, views, _ = rig_case
+    intr = {c.name: (c.K, c.dist) for c in truth}
+    sub = {c: v[:6] for c, v in views.items()}
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("zyx", [30, -10, 5], degrees=True).as_matrix()
+    G[:3, 3] = [0.3, -0.2, 0.1]
+    a, _ = calibrate_rig(sub, RIG_BOARD, intr, boards[2], reference_view=2)
+    b, _ = calibrate_rig(sub, RIG_BOARD, intr, G @ boards[2], reference_view=2)
+    for name in a.names:
+        assert np.allclose(G @ a.camera(name).T_world_cam, b.camera(name).T_world_cam, atol=1e-6)
+
+
+def test_rig_bad_input(rig_case) -> None:
+    truth, boards, views, _ = rig_case
+    intr = {c.name: (c.K, c.dist) for c in truth}
+    uneven = dict(views) | {"cam3": views["cam3"][:-1]}
+    with pytest.raises(CalibrationError, match="different numbers of views"):
+        calibrate_rig(uneven, RIG_BOARD, intr)
+    with pytest.raises(ValidationError, match="not a view name"):
+        calibrate_rig(views, RIG_BOARD, intr, reference_view="nope")
+    with pytest.raises(ValidationError, match="not a rigid transform"):
+        calibrate_rig(views, RIG_BOARD, intr, np.diag([1.0, 1.0, -1.0, 1.0]))
+    # A camera that never sees the board together with the others.
+    lonely = {c: list(v[:4]) for c, v in views.items()}
+    lonely["cam3"] = [None, None, None, None]
+    with pytest.raises(CalibrationError, match="no images given"):
+        calibrate_rig(lonely, RIG_BOARD, intr)
+    blank = np.full((480, 640), 128, np.uint8)
+    lonely["cam3"] = [blank] * 4
+    with pytest.raises(CalibrationError, match=r"cameras \['cam3'\] never see the board"):
+        calibrate_rig(lonely, RIG_BOARD, intr)
+    # The reference view must show the board.
+    hidden = {c: [blank, *v[1:5]] for c, v in views.items()}
+    with pytest.raises(CalibrationError, match="reference view '0': no camera sees the board"):
+        calibrate_rig(hidden, RIG_BOARD, intr, reference_view=0)
