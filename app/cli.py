@@ -12,10 +12,10 @@ from typing import Sequence
 
 from demodiffusion_core.errors import DemoDiffusionError
 
-from app.commands import bench, evaluate, process_demo, retarget, rollout, sim, studio, train
+from app.commands import bench, calibrate, evaluate, process_demo, retarget, rollout, sim, studio, train, triangulate
 
 #: Each module contributes `register(subparsers)`; its parsers set `func`.
-COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo)
+COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo, triangulate, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:
