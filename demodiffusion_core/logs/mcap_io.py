@@ -80,9 +80,26 @@ def to_json_value(value: Any) -> Any:
     raise McapLogError(f"cannot encode a {type(value).__name__} as JSON; expected numbers, strings, arrays, lists or dicts")
 
 
+def _json_default(value: Any) -> Any:
+    """What `json` cannot encode itself: numpy arrays and scalars, bytes."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            return to_json_value(value)
+        return value.tolist()
+    if isinstance(value, (np.generic, bytes, bytearray, memoryview)):
+        return to_json_value(value)
+    raise McapLogError(f"cannot encode a {type(value).__name__} as JSON; expected numbers, strings, arrays, lists or dicts")
+
+
 def encode_json(message: Mapping[str, Any]) -> bytes:
-    """Compact UTF-8 JSON of a message (see `to_json_value`)."""
-    return json.dumps(to_json_value(message), separators=(",", ":"), allow_nan=False).encode("utf-8")
+    """Compact UTF-8 JSON of a message (values as `to_json_value` converts them)."""
+    try:
+        text = json.dumps(message, separators=(",", ":"), allow_nan=False, default=_json_default)
+    except ValueError as exc:  # a non-finite float outside numpy arrays: the slow, thorough path
+        if isinstance(exc, McapLogError):
+            raise
+        text = json.dumps(to_json_value(message), separators=(",", ":"), allow_nan=False)
+    return text.encode("utf-8")
 
 
 def timestamp(log_time_ns: int) -> dict[str, int]:
@@ -160,8 +177,14 @@ def foxglove_schema(name: str) -> dict:
 
 
 def vector3(xyz: Any) -> dict[str, float]:
-    x, y, z = (float(v) for v in np.asarray(xyz, dtype=np.float64).reshape(3))
+    """Foxglove's {x, y, z} of a 3-vector."""
+    x, y, z = (float(v) for v in xyz)
     return {"x": x, "y": y, "z": z}
+
+
+def points3(points: Any) -> list[dict[str, float]]:
+    """Foxglove points ({x, y, z} each) of an (N, 3) array."""
+    return [{"x": x, "y": y, "z": z} for x, y, z in np.asarray(points, dtype=np.float64).reshape(-1, 3).tolist()]
 
 
 def quaternion_xyzw(quat_wxyz: Any) -> dict[str, float]:

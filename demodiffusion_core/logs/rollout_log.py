@@ -45,6 +45,7 @@ from demodiffusion_core.logs.mcap_io import (
     McapLogError,
     McapLogWriter,
     color,
+    points3,
     quaternion_xyzw,
     read_mcap,
     scene_entity,
@@ -229,7 +230,7 @@ def _chunk_tcp_path(model: PandaModel, q_start: np.ndarray, chunk: np.ndarray) -
 
 def _line(points: np.ndarray, rgba: tuple[float, float, float, float], thickness: float = 0.005) -> dict:
     return {"type": 0, "pose": {"position": vector3((0, 0, 0)), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-            "thickness": thickness, "scale_invariant": False, "points": [vector3(p) for p in points],
+            "thickness": thickness, "scale_invariant": False, "points": points3(points),
             "color": color(*rgba), "colors": [], "indices": []}
 
 
