@@ -166,13 +166,15 @@ def test_json_encoding_of_numpy_bytes_and_non_finite(tmp_path) -> None:
     with McapLogWriter(path) as w:
         w.channel("/img", "foxglove.CompressedImage")
         w.write("/img", {"timestamp": timestamp(1_500_000_000), "frame_id": "cam", "data": b"\xff\xd8\x00",
-                         "format": "jpeg", "extra": np.array([1.0, np.nan, np.inf]), "n": np.int64(3)}, log_time_ns=5)
+                         "format": "jpeg", "extra": np.array([1.0, np.nan, np.inf]), "n": np.int64(3),
+                         "plain": [float("nan"), 2.0], "flag": np.bool_(True)}, log_time_ns=5)
     with open(path, "rb") as f:
         [(_, _, message)] = list(make_reader(f).iter_messages())
     decoded = json.loads(message.data)
     assert base64.b64decode(decoded["data"]) == b"\xff\xd8\x00"
     assert decoded["timestamp"] == {"sec": 1, "nsec": 500_000_000}
     assert decoded["extra"] == [1.0, None, None] and decoded["n"] == 3
+    assert decoded["plain"] == [None, 2.0] and decoded["flag"] is True
 
 
 @pytest.mark.parametrize("name", FOXGLOVE_SCHEMA_NAMES)
