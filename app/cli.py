@@ -12,10 +12,10 @@ from typing import Sequence
 
 from demodiffusion_core.errors import DemoDiffusionError
 
-from app.commands import bench, calibrate, evaluate, process_demo, retarget, rollout, sim, studio, train, triangulate
+from app.commands import bench, calibrate, capture, evaluate, process_demo, retarget, rollout, sim, studio, train, triangulate
 
 #: Each module contributes `register(subparsers)`; its parsers set `func`.
-COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo, triangulate, calibrate)
+COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo, triangulate, calibrate, capture)
 
 
 def build_parser() -> argparse.ArgumentParser:
