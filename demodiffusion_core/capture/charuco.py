@@ -224,7 +224,7 @@ def save_board_png(spec: CharucoBoardSpec, path: str | os.PathLike, dpi: float =
 
 
 def save_board_pdf(spec: CharucoBoardSpec, path: str | os.PathLike, margin: float = 0.015,
-                   caption_height: float = 0.012, raster_dpi: float = 600.0) -> BoardPrint:
+                   caption_height: float = 0.012, raster_dpi: float = 200.0) -> BoardPrint:
     """Write a one-page PDF: the board at true scale, with its size and a 50 mm check bar printed below.
 
     Page size = (board width + 2 margin, board height + 2 margin + caption_height), in
