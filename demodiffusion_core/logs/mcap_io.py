@@ -252,6 +252,7 @@ class McapLogWriter:
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
         self._sequence: dict[int, int] = {}
         self._pending = 0
+        self._pending_messages = 0
         self._chunk_started = time.monotonic()
         self.message_count = 0
         self.chunks_written = 0
@@ -300,6 +301,7 @@ class McapLogWriter:
                                  sequence=self._sequence[channel_id])
         self._sequence[channel_id] += 1
         self.message_count += 1
+        self._pending_messages += 1
         self._pending += len(data) + 31  # message record overhead
         if self._pending >= self._chunk_size or time.monotonic() - self._chunk_started >= self._flush_seconds:
             self.flush()
@@ -322,11 +324,12 @@ class McapLogWriter:
         """Write the chunk in progress (if any) and flush the file to the OS."""
         if self._closed:
             return
-        if self._pending:
+        if self._pending_messages:
             self.chunks_written += 1
         self._writer.flush()
         self._sync()
         self._pending = 0
+        self._pending_messages = 0
         self._chunk_started = time.monotonic()
 
     def close(self) -> None:
@@ -464,7 +467,8 @@ def _records(data: bytes, prefix: int, path: Path) -> Iterator[Any]:
 
 
 def read_mcap(path: str | os.PathLike, *, decode: bool = True) -> McapContents:
-    """Read an MCAP file, tolerating a cut-off end (see the module docstring).
+    """Read an MCAP file, tolerating a cut-off end (see the module docstring). The whole
+    file is read into memory (a rollout log is a few MB).
 
     Args:
         path: the file.

@@ -42,6 +42,7 @@ from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.demo import RobotDemo
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.logs.mcap_io import (
+    McapContents,
     McapLogError,
     McapLogWriter,
     color,
@@ -56,6 +57,7 @@ from demodiffusion_core.robot.actions import DROID_RATE_HZ, integrate
 from demodiffusion_core.robot.interface import EnvObservation
 from demodiffusion_core.robot.model import FINGER_JOINTS, PandaModel
 from demodiffusion_core.rollout import METHODS, Episode, ExecutorConfig, ReplanRecord
+from demodiffusion_core.sim.hand_model import CHAINS
 from demodiffusion_core.types import NUM_KEYPOINTS, ActionChunk, HandTrajectory
 
 LOG_FILE_NAME = "rollout.mcap"
@@ -70,8 +72,6 @@ TOPIC_RESULT = "/result"
 #: Finger travel per finger (metres) at a fully open gripper, along +y (left finger)
 #: and -y (right finger) of `panda_hand`, as the URDF's prismatic finger joints say.
 FINGER_TRAVEL = 0.04
-#: Keypoint chains of the hand skeleton, wrist (0) to tip, per finger.
-HAND_CHAINS = tuple((0, 4 * f + 1, 4 * f + 2, 4 * f + 3, 4 * f + 4) for f in range(5))
 #: Entity ids on /scene/paths.
 PATH_DEMO, PATH_EXECUTED, PATH_PLAN_RETARGETED, PATH_PLAN_REFINED = (
     "demo_retargeted", "executed", "plan_retargeted", "plan_refined")
@@ -418,7 +418,7 @@ class RolloutLogger:
         kp, valid = self.hand.keypoints[frame], self.hand.valid[frame]
         spheres = [_sphere(kp[j], 0.012, (1.0, 0.8, 0.6, 1.0)) for j in range(NUM_KEYPOINTS) if valid[j]]
         lines = []
-        for chain in HAND_CHAINS:
+        for chain in CHAINS:  # the finger chains, wrist to tip
             pts = [kp[j] for j in chain if valid[j]]
             if len(pts) >= 2:
                 lines.append(_line(np.asarray(pts), (0.9, 0.6, 0.4, 1.0), 0.004))
@@ -570,6 +570,16 @@ def _rows(values: list, cols: int) -> np.ndarray:
 def read_rollout_log(path: str | os.PathLike) -> RolloutLog:
     """Load a rollout from its MCAP, complete or cut short (see `mcap_io.read_mcap`)."""
     contents = read_mcap(path)
+    try:
+        return _parse_rollout(contents)
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, McapLogError):
+            raise
+        raise McapLogError(f"{contents.path}: not a rollout log as RolloutLogger writes it "
+                           f"({type(exc).__name__}: {exc})") from exc
+
+
+def _parse_rollout(contents: McapContents) -> RolloutLog:
     joints = [m.data for m in contents.on(TOPIC_JOINTS)]
     actions = [m.data for m in contents.on(TOPIC_ACTION)]
     plans = tuple(

@@ -23,7 +23,7 @@ from mcap.stream_reader import StreamReader
 
 from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.logs.mcap_io import McapLogError, read_mcap
+from demodiffusion_core.logs.mcap_io import McapLogError, McapLogWriter, read_mcap
 from demodiffusion_core.logs.rollout_log import (
     RolloutLogger,
     RolloutMetadata,
@@ -298,6 +298,11 @@ def test_misuse_is_a_clear_error(bear, solver, tmp_path) -> None:
         env.close()
     with pytest.raises(McapLogError, match="already exists"):
         RolloutLogger(tmp_path / "b.mcap", metadata=meta)
+    with McapLogWriter(tmp_path / "other.mcap") as w:  # an MCAP, but not a rollout log
+        w.channel("/joint_states", "other.Joints", {"type": "object"})
+        w.write("/joint_states", {"position": [0.0]}, log_time_ns=0)
+    with pytest.raises(McapLogError, match="not a rollout log"):
+        read_rollout_log(tmp_path / "other.mcap")
 
 
 CHILD = """
