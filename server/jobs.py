@@ -21,6 +21,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+JobFn = Callable[["JobContext"], "dict | None"]
+
 from demodiffusion_core.errors import DemoDiffusionError
 from server.errors import Cancelled, ConflictError, ServiceError
 from server.schemas import JobInfo
@@ -37,6 +39,7 @@ class JobContext:
     job_id: str
     runner: "JobRunner"
     cancel_event: threading.Event = field(default_factory=threading.Event)
+    on_skip: Callable[[], None] | None = None
     _last_write: float = 0.0
 
     @property
@@ -60,7 +63,6 @@ class JobContext:
         self.runner._update(self.job_id, **changes)
 
 
-JobFn = Callable[[JobContext], "dict | None"]
 
 
 class JobRunner:
@@ -111,8 +113,9 @@ class JobRunner:
     # ------------------------------------------------------------------ jobs
 
     def submit(self, kind: str, fn: JobFn, *, lane: str = GENERAL_LANE, message: str = "queued",
-               job_id: str | None = None) -> JobInfo:
-        """Queue `fn` on `lane`; returns the job at once (state "queued")."""
+               job_id: str | None = None, on_skip: Callable[[], None] | None = None) -> JobInfo:
+        """Queue `fn` on `lane`; returns the job at once (state "queued"). `on_skip` is
+        called if the job is cancelled before it starts (fn then never runs)."""
         if not self._started or self._stopping.is_set():
             raise RuntimeError("the job runner is not running")
         job_id = job_id or self.storage.new_id("jobs")
@@ -120,7 +123,7 @@ class JobRunner:
         info = JobInfo(id=job_id, kind=kind, state="queued", progress=0.0, message=message,  # type: ignore[arg-type]
                        created_at=stamp, updated_at=stamp)
         self.storage.put("jobs", job_id, info.model_dump(), state="queued", created_at=stamp)
-        ctx = JobContext(job_id, self)
+        ctx = JobContext(job_id, self, on_skip=on_skip)
         with self._lock:
             self._contexts[job_id] = ctx
             self._lane(lane).put((ctx, fn))
@@ -143,7 +146,10 @@ class JobRunner:
             return JobInfo.model_validate(self._update(job_id, state="cancelled", message="cancelled"))
         ctx.cancel_event.set()
         if info.state == "queued":
-            return JobInfo.model_validate(self._update(job_id, state="cancelled", message="cancelled before it started"))
+            done = self._update(job_id, state="cancelled", message="cancelled before it started")
+            if ctx.on_skip is not None:
+                ctx.on_skip()
+            return JobInfo.model_validate(done)
         return JobInfo.model_validate(self._update(job_id, message="cancelling"))
 
     def wait(self, job_id: str, timeout: float = 60.0, poll_s: float = 0.05) -> JobInfo:
@@ -190,6 +196,8 @@ class JobRunner:
         if ctx.cancelled or self._stopping.is_set():
             if self.get(ctx.job_id).state == "queued":
                 self._update(ctx.job_id, state="cancelled", message="cancelled before it started")
+                if ctx.on_skip is not None:
+                    ctx.on_skip()
             return
         self._update(ctx.job_id, state="running", message="running")
         try:

@@ -498,8 +498,11 @@ class StudioService:
         def job(ctx: JobContext) -> dict:
             return self._run_rollout(ctx, rollout_id, folder, derived, config, request)
 
+        def skipped() -> None:
+            self.storage.update("rollouts", rollout_id, state="cancelled", error=None)
+
         job_info = self.jobs.submit("rollout", job, lane=f"robot:{request.robot}", job_id=job_id,
-                                    message=f"queued on robot {request.robot}")
+                                    message=f"queued on robot {request.robot}", on_skip=skipped)
         return job_info, rollout_id
 
     def _run_rollout(self, ctx: JobContext, rollout_id: str, folder: Path, d: _Derived, config: ExecutorConfig,
