@@ -7,14 +7,15 @@ used is reported. A video that cannot be opened or has no decodable frame raises
 is read to its last good frame and the shortfall reported.
 
 `synchronize` matches the frames of several views by time: the view with the lowest
-frame rate (then the fewest frames) is the reference, and each of its frames is kept
+frame rate (then the most frames) is the reference, and each of its frames is kept
 when every other view has a frame within the tolerance (default: half the reference's
 frame period) of it. Frames of the other views that are not used (a faster camera's
 extra frames, frames beyond the others' end) and reference frames without a partner
-are counted per view in the result. When more than `max_drop_fraction` of the
-reference frames have no partner, or of some view's frames lie outside the common
-time span, the views are rejected with a `SyncError` naming every view and its
-counts: views are never silently truncated.
+are counted per view in the result. The views are rejected with a `SyncError` naming
+every view and its counts when more than `max_drop_fraction` of the reference frames
+have no partner, or of some view's frames lie outside the common time span, or some
+view skipped that share of its frames (gaps in its own timeline longer than its frame
+period): views are never silently truncated.
 """
 from __future__ import annotations
 
@@ -172,7 +173,8 @@ class SyncResult:
         frames: view -> frames it had.
         unused: view -> its frames not used (not matched, or beyond the common span).
         reference_unmatched: reference frames dropped because a view had no frame near.
-        max_offset_s: the largest time difference among the matches kept.
+        max_offset_s: the largest spread (latest minus earliest) of the view times
+            within one matched set, seconds.
     """
 
     views: tuple[str, ...]
@@ -210,6 +212,14 @@ def _period(ts: np.ndarray) -> float:
     return float(np.median(np.diff(ts))) if len(ts) > 1 else float("inf")
 
 
+def _skipped(ts: np.ndarray) -> int:
+    """Frames missing inside a view's own timeline: gaps of k periods hide k - 1 frames."""
+    if len(ts) < 3:
+        return 0
+    steps = np.rint(np.diff(ts) / _period(ts)).astype(np.int64)
+    return int(np.sum(np.maximum(steps - 1, 0)))
+
+
 def _describe(timestamps: Mapping[str, np.ndarray]) -> str:
     parts = []
     for v, ts in timestamps.items():
@@ -231,7 +241,8 @@ def synchronize(
         tolerance_s: largest time difference of a match; default half the
             reference's median frame period.
         max_drop_fraction: reject when more than this share of the reference's
-            frames has no partner, or of a view's frames lies outside the common span.
+            frames has no partner, of a view's frames lies outside the common span,
+            or of a view's frames is missing from its own timeline.
 
     Raises:
         SyncError: no common frames, or too many frames left out (message: every
@@ -250,7 +261,7 @@ def synchronize(
             raise ValidationError(f"view {v!r}: timestamps not strictly increasing")
         ts[v] = arr
     views = tuple(ts)
-    reference = min(views, key=lambda v: (-_period(ts[v]), len(ts[v])))  # slowest, then shortest
+    reference = min(views, key=lambda v: (-_period(ts[v]), -len(ts[v])))  # slowest, then most complete
     ref = ts[reference]
     if tolerance_s is None:
         periods = [_period(t) for t in ts.values() if len(t) > 1]
@@ -268,8 +279,14 @@ def synchronize(
         j = np.clip(np.searchsorted(t, ref), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(ref), np.int64)
         if len(t) > 1:
             j = np.where(np.abs(t[j - 1] - ref) <= np.abs(t[j] - ref), j - 1, j)
-        ok = np.abs(t[j] - ref) <= tolerance_s
-        ok[1:] &= j[1:] != j[:-1]  # one frame of a view serves one reference frame at most
+        dist = np.abs(t[j] - ref)
+        ok = dist <= tolerance_s
+        # one frame of a view serves one reference frame at most: the closest one
+        cand = np.flatnonzero(ok)
+        order = cand[np.lexsort((dist[cand], j[cand]))]
+        first = np.concatenate([[True], j[order][1:] != j[order][:-1]]) if len(order) else np.zeros(0, bool)
+        ok[:] = False
+        ok[order[first]] = True
         keep &= ok
         nearest[v] = j
     if not keep.any():
@@ -285,6 +302,9 @@ def synchronize(
         problems.append(f"{ref_unmatched} of the {len(ref)} frames of {reference!r} have no frame within "
                         f"{tolerance_s * 1000:.1f} ms in every other view")
     for v in views:
+        skipped = _skipped(ts[v])
+        if skipped > max_drop_fraction * (len(ts[v]) + skipped):
+            problems.append(f"{v!r} skipped {skipped} frames in its own timeline (gaps longer than its frame period)")
         if outside[v] > max_drop_fraction * len(ts[v]):
             problems.append(f"{outside[v]} of the {len(ts[v])} frames of {v!r} lie outside the common span "
                             f"{t0:.3f}-{t1:.3f} s")
@@ -292,9 +312,9 @@ def synchronize(
         raise SyncError(f"views disagree: {'; '.join(problems)} (more than {max_drop_fraction:.0%} would be dropped). "
                         f"Views: {_describe(ts)}. Trim the videos to the same span, give their start offsets, "
                         "or allow more dropping")
-    offsets = [np.abs(ts[v][indices[v]] - ref[keep]) for v in views]
+    matched = np.stack([ts[v][indices[v]] for v in views])  # (V, T)
     return SyncResult(
         views=views, reference=reference, indices=indices, timestamps=ref[keep].copy(), tolerance_s=float(tolerance_s),
         frames={v: len(ts[v]) for v in views}, unused=unused, reference_unmatched=ref_unmatched,
-        max_offset_s=float(max(o.max() for o in offsets)),
+        max_offset_s=float(np.max(matched.max(axis=0) - matched.min(axis=0))),
     )
