@@ -190,8 +190,8 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         res = calibrate_intrinsics(images, spec, names=names, options=options, progress=progress)
     finally:
         bar.close()
-    result = res.to_dict() | {"images": len(images), "board": spec.to_dict(), "seconds": time.perf_counter() - start}
-    result |= source
+    result = res.to_dict() | {"images": len(images), "source": source, "board": spec.to_dict(),
+                              "seconds": time.perf_counter() - start}
     if args.out:
         result["out"] = _write_json(args.out, result)
     emit(result, args.json, _human_intrinsics)
