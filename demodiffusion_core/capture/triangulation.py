@@ -7,9 +7,14 @@ For every (frame, keypoint), with C cameras (C is small, 2-8):
    inliers (reprojection error under `ransac_threshold_px`, in front of the camera),
    ties broken by the inliers' truncated squared error (MSAC). All pairs are tried:
    with C <= 8 that is at most 28 proposals, evaluated for all points at once.
+   When another proposal has as many inliers, from other views, and lies elsewhere
+   (it reprojects more than twice the threshold from the best one's inliers), the
+   keypoint is ambiguous (two views agreeing by chance along an epipolar line) and
+   left invalid.
 3. A confidence-weighted DLT over the best proposal's inliers, then Levenberg-Marquardt
    refinement of the confidence-weighted reprojection error (batched 3x3 solves). The
-   inliers are re-selected against the refined point and the fit repeated once.
+   confidence acts as an inverse-variance weight on each view's squared residual, in
+   both. The inliers are re-selected against the refined point and the fit repeated.
 4. A keypoint is valid when at least `min_views` inliers support it, their rays meet
    at a usable angle, and the point lies in front of them. Otherwise it is invalid:
    NaN, never zero.
@@ -323,7 +328,7 @@ def _fit(views: _Views, outer: np.ndarray, obs: np.ndarray, w: np.ndarray, mask:
          config: TriangulationConfig) -> np.ndarray:
     """Weighted DLT over `mask`'d views, then refinement: (N, 3)."""
     wm = np.where(mask, w, 0.0)
-    X = _solve_dlt(np.sum((wm * wm)[..., None, None] * outer, axis=1))
+    X = _solve_dlt(np.sum(wm[..., None, None] * outer, axis=1))
     if config.refine and config.refine_iterations:
         ok = np.isfinite(X).all(axis=-1) & (mask.sum(axis=-1) >= 2)
         if ok.any():
@@ -399,12 +404,16 @@ def triangulate(
         The triangulated keypoints in the rig's world frame, invalid ones NaN.
 
     Raises:
-        ValidationError: a camera of `kp` is not in the rig.
+        ValidationError: a camera of `kp` is not in the rig, or `kp` has fewer cameras
+            than `config.min_views`.
     """
     missing = [c for c in kp.cameras if c not in rig.names]
     if missing:
         raise ValidationError(f"keypoints2d cameras {missing} are not in the rig, "
                               f"expected names among the rig's cameras {list(rig.names)}")
+    if kp.num_cameras < config.min_views:
+        raise ValidationError(f"keypoints2d has {kp.num_cameras} camera(s) {list(kp.cameras)}, expected at least "
+                              f"min_views = {config.min_views} to triangulate")
     sub = rig.subset(kp.cameras)
     views = _Views.from_rig(sub)
     C, T = kp.num_cameras, kp.num_frames

@@ -162,6 +162,24 @@ def test_what_cannot_be_triangulated_is_invalid_not_zero(hand, sim_rig) -> None:
     np.testing.assert_allclose(traj.timestamps, np.arange(10) / 15.0)
 
 
+def test_two_views_agreeing_by_chance_make_a_keypoint_ambiguous(hand, sim_rig) -> None:
+    """View 2 reports a point on view 0's ray 15 cm deeper: pairs (0, 1) and (0, 2) both
+    explain two views exactly. With view 3 silent, nothing says which is right."""
+    det, _ = synthetic_views(sim_rig, hand[:1], CLEAN, np.random.default_rng(0))
+    cam0 = sim_rig.cameras[0]
+    X = hand[0, 8]
+    ray = (X - cam0.center) / np.linalg.norm(X - cam0.center)
+    pts, conf = det.points.copy(), det.confidence.copy()
+    pts[2, 0, 8] = sim_rig.cameras[2].project(X + 0.15 * ray)
+    conf[3, 0, 8] = 0.0
+    tri = triangulate(sim_rig, Keypoints2D(det.cameras, pts, conf))
+    assert not tri.valid[0, 8] and tri.valid[0, np.arange(21) != 8].all()
+    conf[3, 0, 8] = 1.0  # view 3 confirms the true point: 3 inliers beat 2
+    tri = triangulate(sim_rig, Keypoints2D(det.cameras, pts, conf))
+    assert tri.valid[0, 8] and list(tri.inlier_views[0, 8]) == [True, True, False, True]
+    assert np.linalg.norm(tri.points[0, 8] - X) < 1e-6
+
+
 def test_min_views_three_rejects_two_view_points(hand, sim_rig) -> None:
     det, _ = synthetic_views(sim_rig, hand[:5], CLEAN, np.random.default_rng(0))
     conf = det.confidence.copy()
@@ -179,6 +197,8 @@ def test_camera_subsets_order_and_missing_cameras(hand, sim_rig) -> None:
     tri = triangulate(sim_rig, sub)
     assert tri.cameras == sub.cameras and tri.inlier_views.shape == (5, 21, 3)
     assert errors_mm(tri, hand[:5]).max() < 1e-3
+    with pytest.raises(ValidationError, match="1 camera"):
+        triangulate(sim_rig, det.select(det.cameras[:1]))
     renamed = Keypoints2D(("cam_x",) + det.cameras[1:], det.points, det.confidence)
     with pytest.raises(ValidationError, match=r"cameras \['cam_x'\] are not in the rig"):
         triangulate(sim_rig, renamed)
