@@ -52,7 +52,8 @@ class TriangulationConfig:
             noise: the default suits detectors accurate to about 1 px.
         refine: run the nonlinear (Levenberg-Marquardt) refinement of the reprojection
             error after the DLT; without it the DLT point is returned.
-        refine_iterations: LM iterations (each is one batched 3x3 solve per point).
+        refine_iterations: most LM iterations (each one batched 3x3 solve per point);
+            a point stops when its step falls below 10 nm.
         min_ray_angle_deg: the widest angle between the rays of a point's inlier views
             must reach this, degrees; below it the depth is not determined and the
             keypoint is invalid.
@@ -63,7 +64,7 @@ class TriangulationConfig:
     min_views: int = 2
     ransac_threshold_px: float = 3.0
     refine: bool = True
-    refine_iterations: int = 8
+    refine_iterations: int = 10
     min_ray_angle_deg: float = 2.0
     min_confidence: float = 0.0
     chunk_points: int = 32768
@@ -268,49 +269,62 @@ def _solve_dlt(M: np.ndarray) -> np.ndarray:
     return _solve3(M[..., :3, :3], -M[..., :3, 3])
 
 
-def _refine(views: _Views, X: np.ndarray, obs: np.ndarray, w: np.ndarray, iterations: int) -> np.ndarray:
+def _lm_step(views: _Views, X: np.ndarray, obs: np.ndarray, w: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """One damped Gauss-Newton step for every point: (N, 3) -> (N, 3) steps (NaN where singular)."""
+    R, K2 = views.R, views.K2
+    Xc = views.to_camera(X)
+    z = Xc[..., 2]
+    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)[..., None]
+    xn = Xc[..., :2] / zs
+    r = views.to_pixels(xn - obs)  # (N, C, 2) pixels
+    # d(x/z, y/z)/dX = (R_row{0,1} - (x/z, y/z) R_row2) / z; then K2 to pixels.
+    Jn = (R[None, :, :2, :] - xn[..., :, None] * R[None, :, 2:3, :]) / zs[..., None]  # (N, C, 2, 3)
+    J = np.stack([K2[:, 0, 0, None] * Jn[..., 0, :] + K2[:, 0, 1, None] * Jn[..., 1, :],
+                  K2[:, 1, 1, None] * Jn[..., 1, :]], axis=-2)
+    n = len(X)
+    Jf = J.reshape(n, -1, 3)
+    JtW = np.swapaxes(Jf * np.repeat(w, 2, axis=1)[..., None], 1, 2)  # (N, 3, 2C)
+    H = JtW @ Jf
+    g = (JtW @ r.reshape(n, -1, 1))[..., 0]
+    diag = np.maximum(H[:, [0, 1, 2], [0, 1, 2]], 1e-12)
+    return _solve3(H + (lam[:, None] * diag)[:, :, None] * np.eye(3), -g)
+
+
+def _refine(views: _Views, X: np.ndarray, obs: np.ndarray, w: np.ndarray, iterations: int,
+            tolerance_m: float = 1e-8) -> np.ndarray:
     """Levenberg-Marquardt on sum_c w_c |K2_c (proj_c(X) - obs_c)|^2, batched.
+
+    Points whose step falls below `tolerance_m` stop iterating (DLT starts are close:
+    two or three steps usually suffice).
 
     Args:
         X: (N, 3) starting points; obs: (N, C, 2) normalized; w: (N, C) weights, 0 = unused.
     """
-    obs0 = np.nan_to_num(obs)
-    lam = np.full(len(X), 1e-3)
-    R = views.R
-    K2 = views.K2
+    obs = np.nan_to_num(obs)
+    X = X.copy()
 
-    def cost(P: np.ndarray) -> np.ndarray:
+    def cost(P: np.ndarray, o: np.ndarray, ww: np.ndarray) -> np.ndarray:
         xn, z = views.project(P)
-        r = views.to_pixels(xn - obs0)
-        c = np.sum(w * np.sum(r * r, axis=-1), axis=-1)
-        return np.where(np.all((z > 0) | (w == 0), axis=-1), c, np.inf)
+        r = views.to_pixels(xn - o)
+        c = np.sum(ww * np.sum(r * r, axis=-1), axis=-1)
+        return np.where(np.all((z > 0) | (ww == 0), axis=-1), c, np.inf)
 
-    current = cost(X)
-    eye = np.eye(3)
+    current = cost(X, obs, w)
+    lam = np.full(len(X), 1e-3)
+    active = np.arange(len(X))
     for _ in range(iterations):
-        Xc = views.to_camera(X)
-        z = Xc[..., 2]
-        zs = np.where(np.abs(z) > 1e-9, z, 1e-9)[..., None]
-        xn = Xc[..., :2] / zs
-        r = views.to_pixels(xn - obs0)  # (N, C, 2) pixels
-        # d(x/z, y/z)/dX = (R_row{0,1} - (x/z, y/z) R_row2) / z; then K2 to pixels.
-        Jn = (R[None, :, :2, :] - xn[..., :, None] * R[None, :, 2:3, :]) / zs[..., None]  # (N, C, 2, 3)
-        J = np.stack([K2[:, 0, 0, None] * Jn[..., 0, :] + K2[:, 0, 1, None] * Jn[..., 1, :],
-                      K2[:, 1, 1, None] * Jn[..., 1, :]], axis=-2)
-        n = len(X)
-        Jf = J.reshape(n, -1, 3)
-        wf = np.repeat(w, 2, axis=1)[..., None]
-        JtW = np.swapaxes(Jf * wf, 1, 2)  # (N, 3, 2C)
-        H = JtW @ Jf
-        g = (JtW @ r.reshape(n, -1, 1))[..., 0]
-        diag = np.maximum(H[:, [0, 1, 2], [0, 1, 2]], 1e-12)
-        step = _solve3(H + (lam[:, None] * diag)[:, :, None] * eye, -g)
-        trial = X + np.nan_to_num(step)
-        new = cost(trial)
-        better = new < current
-        X = np.where(better[:, None], trial, X)
-        current = np.where(better, new, current)
-        lam = np.where(better, lam * 0.3, lam * 10.0)
+        if not len(active):
+            break
+        o, ww = obs[active], w[active]
+        step = np.nan_to_num(_lm_step(views, X[active], o, ww, lam[active]))
+        trial = X[active] + step
+        new = cost(trial, o, ww)
+        better = new < current[active]
+        X[active[better]] = trial[better]
+        current[active[better]] = new[better]
+        lam[active] = np.where(better, lam[active] * 0.3, lam[active] * 10.0)
+        moving = np.linalg.norm(step, axis=-1) > tolerance_m
+        active = active[moving & (better | (lam[active] < 1e6))]
     return X
 
 
