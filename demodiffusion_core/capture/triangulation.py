@@ -58,7 +58,9 @@ class TriangulationConfig:
             must reach this, degrees; below it the depth is not determined and the
             keypoint is invalid.
         min_confidence: detections with confidence at or below this are ignored.
-        chunk_points: points (frame x keypoint) processed per batch; bounds memory.
+        chunk_points: points (frame x keypoint) processed per batch with 4 cameras
+            (about 100 MB); with more cameras the batch shrinks in proportion to
+            views x view pairs, so memory stays about the same.
     """
 
     min_views: int = 2
@@ -439,8 +441,10 @@ def triangulate(
     X = np.full((N, 3), np.nan)
     inliers = np.zeros((N, C), bool)
     valid = np.zeros(N, bool)
-    for start in range(0, N, config.chunk_points):
-        sl = slice(start, min(start + config.chunk_points, N))
+    work = C * (C - 1) // 2 * C  # hypotheses x views evaluated per point
+    chunk = max(1, min(config.chunk_points, config.chunk_points * 24 // work))
+    for start in range(0, N, chunk):
+        sl = slice(start, min(start + chunk, N))
         X[sl], inliers[sl], valid[sl] = _triangulate_chunk(views, obs[sl], w[sl], config)
         if progress is not None:
             progress(sl.stop, N)
