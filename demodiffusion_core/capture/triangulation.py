@@ -352,49 +352,60 @@ def _fit(views: _Views, outer: np.ndarray, obs: np.ndarray, w: np.ndarray, mask:
     return X
 
 
-def _triangulate_chunk(views: _Views, obs: np.ndarray, w: np.ndarray, config: TriangulationConfig
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(N, C, 2) normalized observations, (N, C) weights (0 = not seen) -> points (N, 3),
-    inliers (N, C), valid (N,), in the shifted frame."""
-    N, C = w.shape
-    seen = w > 0
-    thr = config.ransac_threshold_px
-    outer = _dlt_rows(views, obs)
+def _ransac(views: _Views, outer: np.ndarray, obs: np.ndarray, seen: np.ndarray, thr: float) -> np.ndarray:
+    """Every pair of views proposes a point; keep the best-supported proposal's inliers.
+
+    Args:
+        outer: (N, C, 4, 4) per-view DLT normal matrices; obs: (N, C, 2) normalized;
+        seen: (N, C) bool; thr: inlier threshold, pixels.
+
+    Returns:
+        (N, C) bool inliers of the best proposal; no view where no pair is consistent
+        or where the best proposal has a rival (see the module docstring).
+    """
+    N, C = seen.shape
     pairs = np.array(list(itertools.combinations(range(C), 2)))  # (P, 2)
-    # RANSAC: every pair of views proposes a point; score it in all views.
     hyp = _solve_dlt(outer[:, pairs[:, 0]] + outer[:, pairs[:, 1]])  # (N, P, 3)
-    err, z = views.pixel_error(hyp, obs[:, None])  # (N, P, C)
+    err, z = views.pixel_error(hyp, obs[:, None])  # (N, P, C); NaN where not seen
     inl = seen[:, None] & (err < thr) & (z > 0)
-    own = seen[:, pairs[:, 0]] & seen[:, pairs[:, 1]]
-    own &= inl[:, np.arange(len(pairs)), pairs[:, 0]] & inl[:, np.arange(len(pairs)), pairs[:, 1]]
+    p = np.arange(len(pairs))
+    own = inl[:, p, pairs[:, 0]] & inl[:, p, pairs[:, 1]]  # the proposal explains its own views
     count = inl.sum(axis=-1)
-    msac = np.sum(np.where(inl, err * err, 0.0), axis=-1) / (thr * thr * (C + 1))
+    msac = np.sum(np.where(inl, err * err, 0.0), axis=-1) / (thr * thr * (C + 1))  # < 1: only breaks ties
     score = np.where(own, count - msac, -np.inf)
     best = np.argmax(score, axis=1)
     found = np.isfinite(score[np.arange(N), best])
     mask = inl[np.arange(N), best] & found[:, None]
-    # Ambiguity: another proposal as well supported, by other views, at another place (it
-    # reprojects far from the best proposal's inliers). Neither can be trusted.
     rival = own & (count == count[np.arange(N), best][:, None]) & np.any(inl != mask[:, None], axis=-1)
-    rival &= np.max(np.where(mask[:, None], np.nan_to_num(err, nan=np.inf), 0.0), axis=-1) > 2 * thr
-    found &= ~rival.any(axis=1)
-    mask &= found[:, None]
+    far = np.max(np.where(mask[:, None], np.nan_to_num(err, nan=np.inf), 0.0), axis=-1) > 2 * thr
+    found &= ~np.any(rival & far, axis=1)
+    return mask & found[:, None]
+
+
+def _triangulate_chunk(views: _Views, obs: np.ndarray, w: np.ndarray, config: TriangulationConfig
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, C, 2) normalized observations, (N, C) weights (0 = not seen) -> points (N, 3),
+    inliers (N, C), valid (N,), in the shifted frame."""
+    seen = w > 0
+    thr = config.ransac_threshold_px
+    outer = _dlt_rows(views, obs)
+    mask = _ransac(views, outer, obs, seen, thr)
+    found = mask.any(axis=-1)
     X = _fit(views, outer, obs, w, mask, config)
     # Re-select the inliers against the refined point, and fit again where they changed.
     for _ in range(2):
-        err2, z2 = views.pixel_error(X, obs)
-        new_mask = seen & (err2 < thr) & (z2 > 0) & found[:, None]
+        err, z = views.pixel_error(X, obs)
+        new_mask = seen & (err < thr) & (z > 0) & found[:, None]
         changed = np.any(new_mask != mask, axis=-1) & (new_mask.sum(axis=-1) >= 2)
         if not changed.any():
             break
         mask = np.where(changed[:, None], new_mask, mask)
         X[changed] = _fit(views, outer[changed], obs[changed], w[changed], mask[changed], config)
-    err3, z3 = views.pixel_error(X, obs)
-    mask &= (err3 < thr) & (z3 > 0)
-    finite = np.isfinite(X).all(axis=-1)
-    valid = finite & (mask.sum(axis=-1) >= config.min_views)
+    err, z = views.pixel_error(X, obs)
+    mask &= (err < thr) & (z > 0)
+    valid = np.isfinite(X).all(axis=-1) & (mask.sum(axis=-1) >= config.min_views)
     if valid.any():
-        angle = np.zeros(N)
+        angle = np.zeros(len(X))
         angle[valid] = _max_ray_angle(views, X[valid], mask[valid])
         valid &= angle >= config.min_ray_angle_deg
     return X, mask & valid[:, None], valid
