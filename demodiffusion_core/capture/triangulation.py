@@ -1,7 +1,7 @@
 """Robust multi-view triangulation of hand keypoints, vectorized over frames and keypoints.
 
 For every (frame, keypoint), with C cameras (C is small, 2-8):
-1. Undistort the detections with each camera's distortion (ideal pinhole pixels).
+1. Undistort the detections with each camera's distortion (to normalized coordinates).
 2. RANSAC over view subsets: every pair of views that saw the keypoint proposes a
    point (two-view DLT); each proposal is scored in all views by its number of
    inliers (reprojection error under `ransac_threshold_px`, in front of the camera),
