@@ -6,7 +6,10 @@ from the last):
 - blank: a uniform grey frame (palm detection only, finds nothing);
 - noise: uniform random pixels (same, on a busy image);
 - hand: `drawn_hand`, a flat drawing of an open right hand (skin-coloured palm,
-  fingers and thumb) that MediaPipe does detect; in video mode it moves 4 px a frame.
+  fingers and thumb) that MediaPipe does detect, moving 4 px a frame.
+Video mode builds and closes a fresh graph per call (about 0.1 s, included: that is
+what a video costs). The 1-minute load average is reported, because on a shared
+machine other work slows every figure.
   No photograph of a real hand ships with the installed packages, so the drawing is
   the stand-in; the figure for it includes the landmark model.
 
@@ -15,6 +18,7 @@ to check MediaPipe's pixel conversion and handedness on a real detection.
 """
 from __future__ import annotations
 
+import os
 import time
 
 import cv2
@@ -85,41 +89,51 @@ def _frames(kind: str, count: int, rng: np.random.Generator) -> list[np.ndarray]
         return [np.full((HEIGHT, WIDTH, 3), 128, np.uint8)] * count
     if kind == "noise":
         return [rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8) for _ in range(count)]
-    return [drawn_hand(center=(260 + 4 * (i % 30), 300))[0] for i in range(count)]
+    return [drawn_hand(center=(260 + 4 * abs(i % 60 - 30), 300))[0] for i in range(count)]
 
 
-def run(repeats: int = 5, frames: int = 30) -> dict:
-    """Frames per second of `estimate` and `estimate_video` on blank, noise and hand frames."""
+def _measure(est: MediaPipeEstimator, images: list[np.ndarray], repeats: int) -> dict:
+    best_static = best_video = float("inf")
+    found = 0
+    for _ in range(max(1, repeats)):
+        start = time.perf_counter()
+        found = sum(est.estimate(im) is not None for im in images)
+        best_static = min(best_static, time.perf_counter() - start)
+        start = time.perf_counter()
+        vk = est.estimate_video(images)
+        best_video = min(best_video, time.perf_counter() - start)
+    return {"static_fps": len(images) / best_static, "video_fps": len(images) / best_video,
+            "static_detected": found, "video_detected": int(vk.detected.sum())}
+
+
+#: Rows of the benchmark: (key, frame kind, max_num_hands).
+ROWS = (("blank", "blank", 2), ("noise", "noise", 2), ("hand", "hand", 2), ("hand_1", "hand", 1))
+
+
+def run(repeats: int = 5, frames: int = 60) -> dict:
+    """Frames per second of `estimate` and `estimate_video` on blank, noise and hand
+    frames with the default settings (max_num_hands 2), and on hand frames with
+    max_num_hands 1 ("hand_1": video mode then tracks instead of also running the palm
+    detector every frame to look for a second hand)."""
     rng = np.random.default_rng(0)
     out: dict = {"width": WIDTH, "height": HEIGHT, "frames": frames, "repeats": repeats,
-                 "model_complexity": MediaPipeConfig().model_complexity, "cv2_threads": cv2.getNumThreads()}
-    with MediaPipeEstimator(MediaPipeConfig(hand=None)) as est:
-        est.estimate(_frames("blank", 1, rng)[0])  # load the graph once
-        for kind in ("blank", "noise", "hand"):
-            images = _frames(kind, frames, rng)
-            best_static = best_video = float("inf")
-            found = 0
-            for _ in range(max(1, repeats)):
-                start = time.perf_counter()
-                found = sum(est.estimate(im) is not None for im in images)
-                best_static = min(best_static, time.perf_counter() - start)
-                start = time.perf_counter()
-                vk = est.estimate_video(images)
-                best_video = min(best_video, time.perf_counter() - start)
-            out[kind] = {
-                "static_fps": frames / best_static,
-                "video_fps": frames / best_video,
-                "static_detected": found,
-                "video_detected": int(vk.detected.sum()),
-            }
+                 "model_complexity": MediaPipeConfig().model_complexity, "cpu_count": os.cpu_count(),
+                 "load_average_1min_before": os.getloadavg()[0]}
+    images = {kind: _frames(kind, frames, rng) for kind in ("blank", "noise", "hand")}
+    for key, kind, hands in ROWS:
+        with MediaPipeEstimator(MediaPipeConfig(hand=None, max_num_hands=hands)) as est:
+            est.estimate(images["blank"][0])  # load the graph once
+            out[key] = _measure(est, images[kind], repeats) | {"max_num_hands": hands}
+    out["load_average_1min_after"] = os.getloadavg()[0]
     return out
 
 
 def describe(r: dict) -> str:
     lines = [f"MediaPipe Hands at {r['width']}x{r['height']}, model_complexity {r['model_complexity']}, "
-             f"best of {r['repeats']} x {r['frames']} frames"]
-    for kind in ("blank", "noise", "hand"):
-        k = r[kind]
-        lines.append(f"  {kind:5s}: static {k['static_fps']:6.1f} fps ({k['static_detected']}/{r['frames']} found), "
+             f"best of {r['repeats']} x {r['frames']} frames, {r['cpu_count']} CPUs, load average "
+             f"{r['load_average_1min_before']:.1f} -> {r['load_average_1min_after']:.1f}"]
+    for key, _, hands in ROWS:
+        k = r[key]
+        lines.append(f"  {key:6s} (max {hands} hands): static {k['static_fps']:6.1f} fps ({k['static_detected']}/{r['frames']} found), "
                      f"video {k['video_fps']:6.1f} fps ({k['video_detected']}/{r['frames']} found)")
     return "\n".join(lines)
