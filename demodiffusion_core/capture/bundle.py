@@ -185,7 +185,7 @@ def bundle_adjust(
 
     r0 = residuals(p0)
     sol = least_squares(residuals, p0, jac_sparsity=sparsity, method="trf", x_scale="jac",
-                        ftol=1e-10, xtol=1e-10, max_nfev=max_evaluations)
+                        ftol=1e-8, xtol=1e-8, max_nfev=max_evaluations)
     cams, boards, Kc, dc = unpack(sol.x)
     res = sol.fun.reshape(M, 2)
     return BundleResult(

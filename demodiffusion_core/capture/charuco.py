@@ -413,7 +413,8 @@ class BoardViewRenderer:
             u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
             pix = np.stack([u.ravel(), v.ravel()], 1).reshape(-1, 1, 2)
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-            self._rays = cv2.undistortPoints(pix, self._Ks, self.dist, None, None, None, crit).reshape(-1, 2)
+            xy = cv2.undistortPoints(pix, self._Ks, self.dist, None, None, None, crit).reshape(-1, 2)
+            self._rays = np.column_stack([xy, np.ones(len(xy))]).astype(np.float32).reshape(-1, 1, 3)  # camera rays
 
     def render(self, T_cam_board: np.ndarray) -> np.ndarray:
         """(height, width) uint8 grayscale view of the board at pose T_cam_board (board -> camera, metres)."""
@@ -429,13 +430,13 @@ class BoardViewRenderer:
             hi = cv2.warpPerspective(self.texture, self._Ks @ Hn @ self._A, (w * s, h * s), flags=cv2.INTER_LINEAR,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=self.background)
         else:
-            M = np.linalg.inv(Hn @ self._A)
-            x, y = self._rays[:, 0], self._rays[:, 1]
-            tz = M[2, 0] * x + M[2, 1] * y + M[2, 2]
+            M = np.linalg.inv(Hn @ self._A).astype(np.float32)  # camera ray -> texture pixel (homogeneous)
+            tex = cv2.transform(self._rays, M).reshape(-1, 3)
             with np.errstate(divide="ignore", invalid="ignore"):
-                front = tz > 0
-                mx = np.where(front, (M[0, 0] * x + M[0, 1] * y + M[0, 2]) / tz, -1e6).astype(np.float32)
-                my = np.where(front, (M[1, 0] * x + M[1, 1] * y + M[1, 2]) / tz, -1e6).astype(np.float32)
+                inv = 1.0 / tex[:, 2]
+            mx, my = tex[:, 0] * inv, tex[:, 1] * inv
+            behind = ~(tex[:, 2] > 0)  # rays that meet the board plane behind the camera
+            mx[behind] = my[behind] = -1e6
             hi = cv2.remap(self.texture, mx.reshape(h * s, w * s), my.reshape(h * s, w * s), cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=self.background)
         return cv2.resize(hi, (w, h), interpolation=cv2.INTER_AREA) if s > 1 else hi

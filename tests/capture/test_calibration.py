@@ -21,12 +21,16 @@ from demodiffusion_core.capture.calibration import (
 from demodiffusion_core.capture.charuco import BoardViewRenderer, CharucoBoardSpec
 from demodiffusion_core.capture.rig import Camera
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.sim.capture_rig import rig_from_model
+from demodiffusion_core.sim.scene import SceneConfig, build_scene
 
 SIZE = (640, 480)
 #: The issue's board (7x5, 40/30 mm, DICT_5X5_100) for single-camera intrinsics.
 BOARD = CharucoBoardSpec((7, 5), 0.04, 0.03, "DICT_5X5_100")
 #: A coarser board for the rig, legible from 0.7 m at 45-60 degrees of foreshortening.
 RIG_BOARD = CharucoBoardSpec((6, 5), 0.05, 0.0375, "DICT_4X4_50")
+#: A 50 x 40 cm board for the simulation's capture cameras, 1.25 m away.
+SIM_BOARD = CharucoBoardSpec((5, 4), 0.10, 0.075, "DICT_4X4_50")
 K_TRUE = np.array([[612.0, 0.0, 322.4], [0.0, 608.5, 236.9], [0.0, 0.0, 1.0]])
 DIST_TRUE = np.array([-0.21, 0.06, 0.0007, -0.0004, 0.0])
 
@@ -81,8 +85,9 @@ def rig_truth() -> list[Camera]:
     return cams
 
 
-def board_world_poses(spec: CharucoBoardSpec, n: int, seed: int) -> list[np.ndarray]:
-    """Board poses on and above the table, face up, tilted up to 25 deg and turned about z."""
+def board_world_poses(spec: CharucoBoardSpec, n: int, seed: int, centre: tuple[float, float, float] = (0.5, 0.0, 0.05),
+                      spread: float = 0.08) -> list[np.ndarray]:
+    """Board poses around `centre`, +-spread in x and y, face up, tilted up to 25 deg and turned about z."""
     rng = np.random.default_rng(seed)
     w, h = spec.size_m
     face_up = np.diag([1.0, -1.0, -1.0])  # board z (into the board) points down
@@ -90,10 +95,10 @@ def board_world_poses(spec: CharucoBoardSpec, n: int, seed: int) -> list[np.ndar
     for i in range(n):
         R = (Rotation.from_rotvec(np.radians(rng.uniform(-25, 25, 3) * [1, 1, 0])).as_matrix()
              @ Rotation.from_euler("z", rng.uniform(-40, 40), degrees=True).as_matrix() @ face_up)
-        centre = np.array([0.5, 0.0, 0.05]) + [rng.uniform(-0.08, 0.08), rng.uniform(-0.08, 0.08), rng.uniform(-0.04, 0.1)]
+        c = np.array(centre) + [rng.uniform(-spread, spread), rng.uniform(-spread, spread), rng.uniform(-0.04, 0.1)]
         T = np.eye(4)
         T[:3, :3] = R
-        T[:3, 3] = centre - R @ np.array([w / 2, h / 2, 0.0])
+        T[:3, 3] = c - R @ np.array([w / 2, h / 2, 0.0])
         poses.append(T)
     return poses
 
@@ -282,6 +287,20 @@ def test_refining_intrinsics_in_the_adjustment_helps(rig_case) -> None:
 
     assert focal_error(refined) < 0.5 * focal_error(fixed)
     assert _pose_errors(refined, truth)[0] < 0.5 * _pose_errors(fixed, truth)[0]
+
+
+def test_rig_in_the_simulation_capture_cameras() -> None:
+    """Ground truth from the MuJoCo scene's four capture cameras (1.25 m from the work area, f = 433 px,
+    `rig_from_model`), with a 50 x 40 cm board moved around the capture target."""
+    truth = rig_from_model(build_scene())
+    target = SceneConfig().capture_target
+    boards = board_world_poses(SIM_BOARD, 20, seed=1, centre=target, spread=0.2)
+    views, _ = render_rig_views(list(truth.cameras), boards, SIM_BOARD)
+    rig, report = calibrate_rig(views, SIM_BOARD, {c.name: (c.K, c.dist) for c in truth.cameras}, boards[0])
+    pos, rot = _pose_errors(rig, list(truth.cameras))
+    assert pos < 0.002 and rot < 0.2, (pos, rot)
+    assert report.rms_px < 0.5 and rig.names == truth.names
+    assert all(s.views >= 10 for s in report.per_camera.values())
 
 
 def test_rig_world_alignment_follows_the_board_pose(rig_case) -> None:
