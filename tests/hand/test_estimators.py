@@ -125,9 +125,8 @@ def test_mediapipe_finds_no_hand_in_blank_noise_and_a_portrait(mediapipe) -> Non
     rng = np.random.default_rng(0)
     assert mediapipe.estimate(np.zeros((480, 640, 3), np.uint8)) is None
     assert mediapipe.estimate(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)) is None
-    if PORTRAIT.is_file():
-        photo = cv2.cvtColor(cv2.imread(str(PORTRAIT)), cv2.COLOR_BGR2RGB)
-        assert mediapipe.estimate(photo) is None
+    photo = cv2.cvtColor(cv2.imread(str(PORTRAIT)), cv2.COLOR_BGR2RGB)  # matplotlib's sample data
+    assert mediapipe.estimate(photo) is None
     with pytest.raises(ValidationError, match="expected uint8"):
         mediapipe.estimate(np.zeros((48, 64, 3), np.float32))
 
