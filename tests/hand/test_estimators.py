@@ -20,7 +20,7 @@ from demodiffusion_core.capture.rig import Camera, CameraRig
 from demodiffusion_core.capture.synthetic_views import ViewCorruption, synthetic_views
 from demodiffusion_core.capture.video import VideoReader
 from demodiffusion_core.errors import DemoDiffusionError, DemoFormatError, ValidationError
-from demodiffusion_core.hand.estimators.base import HandDetection, ViewKeypoints
+from demodiffusion_core.hand.estimators.base import FrameHandEstimator, HandDetection, ViewKeypoints
 from demodiffusion_core.hand.estimators.imported import ImportedEstimator
 from demodiffusion_core.hand.estimators.mediapipe import (
     MediaPipeConfig,
@@ -61,6 +61,37 @@ def test_view_keypoints_mark_no_hand_as_nan_with_zero_confidence() -> None:
         HandDetection(np.zeros((21, 2)), np.ones(21), "Right", 1.0)
     with pytest.raises(ValidationError, match="one per frame"):
         ViewKeypoints(np.zeros((2, 21, 2)), np.ones((2, 21)), ("right",))
+
+
+class BrightSpot(FrameHandEstimator):
+    """A toy per-frame estimator: all 21 keypoints at the brightest pixel, no hand on a
+    uniform frame (exercises the base class's estimate_video)."""
+
+    name = "bright-spot"
+
+    def estimate(self, frame_rgb):
+        grey = frame_rgb.sum(axis=-1)
+        if grey.max() == grey.min():
+            return None
+        y, x = np.unravel_index(np.argmax(grey), grey.shape)
+        return HandDetection(np.tile([x, y], (21, 1)), np.ones(21), "left", 1.0)
+
+
+def test_frame_estimator_base_runs_every_frame_in_order() -> None:
+    frames = []
+    for i in range(4):
+        f = np.zeros((10, 12, 3), np.uint8)
+        if i != 2:
+            f[i + 1, 2 * i] = 255
+        frames.append(f)
+    done = []
+    vk = BrightSpot().estimate_video(iter(frames), progress=done.append)
+    assert done == [1, 2, 3, 4]
+    np.testing.assert_array_equal(vk.detected, [True, True, False, True])
+    np.testing.assert_array_equal(vk.points[3, 0], [6, 4])
+    assert vk.handedness == ("left", "left", None, "left")
+    with pytest.raises(ValidationError, match=r"frame 1: shape \(10, 12\)"):
+        BrightSpot().estimate_video([frames[0], frames[1][..., 0]])
 
 
 # ------------------------------------------------------------------ MediaPipe: conversion
