@@ -19,14 +19,14 @@ of those distances over corners (what `cv2.calibrateCamera` returns).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 import cv2
 import numpy as np
 
-from demodiffusion_core.capture.bundle import Observations, bundle_adjust
+from demodiffusion_core.capture.bundle import BundleResult, Observations, bundle_adjust
 from demodiffusion_core.capture.charuco import BoardDetection, CharucoBoardSpec, CharucoFinder
 from demodiffusion_core.capture.rig import Camera, CameraRig
 from demodiffusion_core.checks import as_array
@@ -166,7 +166,7 @@ class CameraSummary:
     intrinsics_rms_px: float | None
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -535,38 +535,14 @@ def _check_intrinsics(cam: str, value: object) -> tuple[np.ndarray, np.ndarray]:
     return as_array(f"intrinsics[{cam!r}] K", K, (3, 3)), as_array(f"intrinsics[{cam!r}] dist", np.ravel(dist), (5,))
 
 
-def calibrate_rig(
+def _check_rig_inputs(
     views: Mapping[str, Sequence[np.ndarray | None]],
-    board: CharucoBoardSpec,
-    intrinsics: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
-    T_world_board: np.ndarray | None = None,
-    *,
-    view_names: Sequence[str] | None = None,
-    reference_view: int | str = 0,
-    refine_intrinsics: bool = False,
-    options: CalibrationOptions = CalibrationOptions(),
-    progress: Progress | None = None,
-) -> tuple[CameraRig, CalibrationReport]:
-    """All cameras' intrinsics and poses in the robot frame from shared board views.
-
-    Args:
-        views: camera name -> one image per view (same number L for every camera; None
-            where that camera has no image at that instant). Views are instants: the
-            board must not move between the cameras' images of one view.
-        board: the printed board.
-        intrinsics: camera name -> (K (3, 3), dist (5,)) for cameras calibrated before;
-            the others are calibrated from these views.
-        T_world_board: (4, 4) the board's pose in the robot base frame at the reference
-            view, metres (identity: the world is that board frame).
-        view_names: L names for the report (default "0", "1", ...).
-        reference_view: index or name of the view whose board pose is T_world_board.
-        refine_intrinsics: let the bundle adjustment refine intrinsics too.
-        options: screening and model options.
-        progress: called with (fraction in [0, 1], message).
-
-    Returns:
-        (rig, report): the rig has world "robot_base".
-    """
+    view_names: Sequence[str] | None,
+    reference_view: int | str,
+    T_world_board: np.ndarray | None,
+    intrinsics: Mapping[str, tuple[np.ndarray, np.ndarray]] | None,
+) -> tuple[list[str], list[str], int, np.ndarray, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """(camera names, view names, reference index, T_world_board, given intrinsics), validated."""
     cams = list(views)
     if not cams:
         raise CalibrationError("views: no cameras given, expected camera name -> images")
@@ -590,15 +566,177 @@ def calibrate_rig(
         ref = int(reference_view)
         if not 0 <= ref < L:
             raise ValidationError(f"reference_view: {reference_view}, expected an index in [0, {L})")
-    T_wb_ref = np.eye(4) if T_world_board is None else np.array(as_array("T_world_board", T_world_board, (4, 4)))
-    R = T_wb_ref[:3, :3]
-    if np.linalg.norm(R.T @ R - np.eye(3)) > 1e-6 or np.linalg.det(R) < 0 or not np.allclose(T_wb_ref[3], [0, 0, 0, 1]):
+    T = np.eye(4) if T_world_board is None else np.array(as_array("T_world_board", T_world_board, (4, 4)))
+    R = T[:3, :3]
+    if np.linalg.norm(R.T @ R - np.eye(3)) > 1e-6 or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
         raise ValidationError("T_world_board: not a rigid transform (rotation part must be a proper rotation, "
                               "last row [0, 0, 0, 1])")
     given = {c: _check_intrinsics(c, v) for c, v in (intrinsics or {}).items()}
     unknown = sorted(set(given) - set(cams))
     if unknown:
         raise ValidationError(f"intrinsics: cameras {unknown} have no views, expected names among {cams}")
+    return cams, names, ref, T, given
+
+
+def _board_poses(
+    dets: Sequence[BoardDetection | None], K: np.ndarray, dist: np.ndarray, options: CalibrationOptions,
+    camera: str, names: Sequence[str], rejected: list[RejectedView],
+) -> dict[int, np.ndarray]:
+    """View index -> T_cam_board (PnP, IPPE then Levenberg-Marquardt) for the usable views of one camera."""
+    poses = {}
+    for j, det in enumerate(dets):
+        why = _screen(det, options)
+        if why is not None:
+            if det is not None:
+                rejected.append(RejectedView(camera, names[j], why))
+            continue
+        ok, rvec, tvec = cv2.solvePnP(det.object_points, det.image_points, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        err = float("inf")
+        if ok:
+            rvec, tvec = cv2.solvePnPRefineLM(det.object_points, det.image_points, K, dist, rvec, tvec)
+            T = _pose(rvec, tvec)
+            err = _rms(_view_errors(det, K, dist, T))
+        if err > options.max_view_error_px:
+            rejected.append(RejectedView(camera, names[j], f"board pose fit error {err:.2f} px > "
+                                         f"{options.max_view_error_px:g} px"))
+            continue
+        poses[j] = T
+    return poses
+
+
+def _chain_poses(
+    cams: list[str], n_views: int, ref: int, T_world_board_ref: np.ndarray,
+    T_cb: dict[tuple[str, int], np.ndarray], corners: dict[tuple[str, int], int], names: Sequence[str],
+) -> tuple[dict[str, np.ndarray], dict[int, np.ndarray]]:
+    """Initial T_cam_world per camera and T_world_board per view, spread out from the reference view.
+
+    A camera is placed from a placed view it sees (the one where it sees most corners);
+    a view is placed from a placed camera that sees it; repeated until nothing changes.
+    """
+    T_cw: dict[str, np.ndarray] = {}
+    T_wb: dict[int, np.ndarray] = {ref: T_world_board_ref}
+    grew = True
+    while grew:
+        grew = False
+        for c in cams:
+            links = [(corners[(c, j)], j) for j in T_wb if (c, j) in T_cb]
+            if c not in T_cw and links:
+                j = max(links)[1]
+                T_cw[c] = T_cb[(c, j)] @ _rigid_inverse(T_wb[j])
+                grew = True
+        for j in range(n_views):
+            links = [(corners[(c, j)], c) for c in T_cw if (c, j) in T_cb]
+            if j not in T_wb and links:
+                c = max(links)[1]
+                T_wb[j] = _rigid_inverse(T_cw[c]) @ T_cb[(c, j)]
+                grew = True
+    lost = [c for c in cams if c not in T_cw]
+    if lost:
+        raise CalibrationError(
+            f"cameras {lost} never see the board in a view shared (directly or through other cameras) with the "
+            f"reference view {names[ref]!r}; add views where the board is visible to them and to a linked camera"
+        )
+    return T_cw, T_wb
+
+
+@dataclass(frozen=True, eq=False)
+class _Adjusted:
+    """The bundle adjustment's outcome over the (camera, view) pairs it kept."""
+
+    ba: BundleResult
+    pairs: tuple[tuple[str, int], ...]
+    owner: np.ndarray  # (M,) index into pairs of each corner
+    pair_rms: np.ndarray  # (len(pairs),) RMS per pair, pixels
+    initial_rms_px: float
+
+
+def _adjust(
+    cams: list[str], ref: int, K: dict[str, np.ndarray], dist: dict[str, np.ndarray],
+    T_cw: dict[str, np.ndarray], T_wb: dict[int, np.ndarray], pairs: list[tuple[str, int]],
+    dets: dict[str, list[BoardDetection | None]], names: Sequence[str], refine_intrinsics: bool,
+    options: CalibrationOptions, rejected: list[RejectedView], warnings: list[str], progress: Progress | None,
+) -> _Adjusted:
+    """Bundle-adjust, then drop the worst (camera, view) pair while it exceeds the error threshold."""
+    cam_index = {c: i for i, c in enumerate(cams)}
+    K_arr, d_arr = np.stack([K[c] for c in cams]), np.stack([dist[c] for c in cams])
+    T_cw_arr = np.stack([T_cw[c] for c in cams])
+    T_wb = dict(T_wb)
+    pairs = sorted(pairs, key=lambda p: (p[1], cam_index[p[0]]))
+    initial = None
+    while True:
+        missing = [c for c in cams if all(pc != c for pc, _ in pairs)]
+        if missing:
+            raise CalibrationError(f"cameras {missing} have no usable views left after rejecting poor views")
+        view_index = {j: i for i, j in enumerate(sorted({j for _, j in pairs} | {ref}))}
+        owner = np.concatenate([np.full(dets[c][j].n, p) for p, (c, j) in enumerate(pairs)])
+        obs = Observations(
+            camera=np.concatenate([np.full(dets[c][j].n, cam_index[c]) for c, j in pairs]),
+            view=np.concatenate([np.full(dets[c][j].n, view_index[j]) for c, j in pairs]),
+            object_points=np.concatenate([dets[c][j].object_points for c, j in pairs]),
+            image_points=np.concatenate([dets[c][j].image_points for c, j in pairs]),
+        )
+        if progress is not None:
+            progress(0.75, f"bundle adjustment: {len(cams)} cameras, {len(view_index)} views, {len(owner)} corners")
+        ba = bundle_adjust(obs, K_arr, d_arr, T_cw_arr, np.stack([T_wb[j] for j in view_index]), view_index[ref],
+                           refine_intrinsics=refine_intrinsics, fix_k3=options.fix_k3)
+        initial = ba.initial_rms_px if initial is None else initial
+        pair_rms = np.array([_rms(ba.residuals[owner == p]) for p in range(len(pairs))])
+        worst = int(np.argmax(pair_rms))
+        if pair_rms[worst] <= options.max_view_error_px:
+            break
+        c, j = pairs[worst]
+        others = [p for p in pairs if p[1] == j and p != (c, j)]
+        if j == ref and not others:
+            warnings.append(f"reference view {names[ref]!r} keeps an error of {pair_rms[worst]:.2f} px in camera {c}")
+            break
+        rejected.append(RejectedView(c, names[j], f"reprojection error after adjustment {pair_rms[worst]:.2f} px "
+                                     f"> {options.max_view_error_px:g} px"))
+        pairs.remove((c, j))
+        if len(others) == 1 and j != ref:  # a view left with one camera constrains nothing
+            rejected.append(RejectedView(others[0][0], names[j], "no other camera saw the board in this view"))
+            pairs.remove(others[0])
+        # Start the next round from this solution.
+        T_cw_arr, K_arr, d_arr = ba.T_cam_world, ba.K, ba.dist
+        T_wb.update({jj: ba.T_world_board[i] for jj, i in view_index.items()})
+    return _Adjusted(ba, tuple(pairs), owner, pair_rms, float(initial))
+
+
+def calibrate_rig(
+    views: Mapping[str, Sequence[np.ndarray | None]],
+    board: CharucoBoardSpec,
+    intrinsics: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    T_world_board: np.ndarray | None = None,
+    *,
+    view_names: Sequence[str] | None = None,
+    reference_view: int | str = 0,
+    refine_intrinsics: bool = False,
+    options: CalibrationOptions = CalibrationOptions(),
+    progress: Progress | None = None,
+) -> tuple[CameraRig, CalibrationReport]:
+    """All cameras' intrinsics and poses in the robot frame from shared board views.
+
+    Args:
+        views: camera name -> one image per view (same number L for every camera; None
+            where that camera has no image at that instant). Views are instants: the
+            board must not move between the cameras' images of one view.
+        board: the printed board.
+        intrinsics: camera name -> (K (3, 3), dist (5,)) for cameras calibrated before;
+            the others are calibrated from these views (far, similar rig views give
+            weaker intrinsics than close-up ones: calibrate them first where you can).
+        T_world_board: (4, 4) the board's pose in the robot base frame at the reference
+            view, metres (None: identity, the world is that board frame).
+        view_names: L names for the report (default "0", "1", ...).
+        reference_view: index or name of the view whose board pose is T_world_board.
+        refine_intrinsics: let the bundle adjustment refine intrinsics too.
+        options: screening and model options.
+        progress: called with (fraction in [0, 1], message).
+
+    Returns:
+        (rig, report): the rig has world "robot_base". Its accuracy in that frame is
+        bounded by how well the board's pose is seen in the reference view.
+    """
+    cams, names, ref, T_wb_ref, given = _check_rig_inputs(views, view_names, reference_view, T_world_board, intrinsics)
+    L = len(names)
 
     # 1. Corners in every image.
     finder = CharucoFinder(board)
@@ -606,11 +744,12 @@ def calibrate_rig(
     sizes: dict[str, tuple[int, int]] = {}
     for k, c in enumerate(cams):
         sizes[c] = _image_size(views[c], names, f"camera {c}: ")
-        dets[c] = _detect_all(views[c], finder, names, progress, (0.6 * k / len(cams), 0.6 * (k + 1) / len(cams)),
-                              f"camera {c}: ")
+        span = (0.6 * k / len(cams), 0.6 * (k + 1) / len(cams))
+        dets[c] = _detect_all(views[c], finder, names, progress, span, f"camera {c}: ")
     if all(d is None or d.n == 0 for c in cams for d in dets[c]):
-        raise CalibrationError(_no_board_message("", board, names, L * len(cams)).replace(
-            "images (", f"views of cameras {cams} ("))
+        n_images = sum(d is not None for c in cams for d in dets[c])
+        raise CalibrationError(_no_board_message("", board, names, n_images).replace(
+            "images (", f"images of cameras {cams} (views "))
 
     # 2. Intrinsics: given, or from each camera's own views.
     K, dist, intr_rms = {}, {}, {}
@@ -627,151 +766,53 @@ def calibrate_rig(
     if progress is not None:
         progress(0.7, "intrinsics done; board poses")
 
-    # 3. The board's pose in each camera, per view.
-    T_cb: dict[tuple[str, int], np.ndarray] = {}
-    for c in cams:
-        for j, det in enumerate(dets[c]):
-            why = _screen(det, options)
-            if why is not None:
-                if det is not None:
-                    rejected.append(RejectedView(c, names[j], why))
-                continue
-            ok, rvec, tvec = cv2.solvePnP(det.object_points, det.image_points, K[c], dist[c], flags=cv2.SOLVEPNP_IPPE)
-            if ok:
-                rvec, tvec = cv2.solvePnPRefineLM(det.object_points, det.image_points, K[c], dist[c], rvec, tvec)
-            T = _pose(rvec, tvec) if ok else None
-            err = _rms(_view_errors(det, K[c], dist[c], T)) if ok else float("inf")
-            if not ok or err > options.max_view_error_px:
-                rejected.append(RejectedView(c, names[j], f"board pose fit error {err:.2f} px > "
-                                             f"{options.max_view_error_px:g} px"))
-                continue
-            T_cb[(c, j)] = T
-
-    # 4. Chain the relative poses outwards from the reference view.
-    seen_ref = [c for c in cams if (c, ref) in T_cb]
-    if not seen_ref:
+    # 3. The board's pose in each camera per view, chained outwards from the reference view.
+    T_cb = {(c, j): T for c in cams for j, T in _board_poses(dets[c], K[c], dist[c], options, c, names, rejected).items()}
+    if not any(j == ref for _, j in T_cb):
         raise CalibrationError(
             f"reference view {names[ref]!r}: no camera sees the board there with >= {options.min_corners} corners; "
             "choose a view where it is well seen as the reference (the one whose board pose you measured)"
         )
-    T_cw: dict[str, np.ndarray] = {}
-    T_wb: dict[int, np.ndarray] = {ref: T_wb_ref}
-    while True:
-        grew = False
-        for c in cams:
-            if c in T_cw:
-                continue
-            links = [(dets[c][j].n, j) for j in T_wb if (c, j) in T_cb]
-            if links:
-                j = max(links)[1]
-                T_cw[c] = T_cb[(c, j)] @ _rigid_inverse(T_wb[j])
-                grew = True
-        for j in range(L):
-            if j in T_wb:
-                continue
-            links = [(dets[c][j].n, c) for c in T_cw if (c, j) in T_cb]
-            if links:
-                c = max(links)[1]
-                T_wb[j] = _rigid_inverse(T_cw[c]) @ T_cb[(c, j)]
-                grew = True
-        if not grew:
-            break
-    lost = [c for c in cams if c not in T_cw]
-    if lost:
-        raise CalibrationError(
-            f"cameras {lost} never see the board in a view shared (directly or through other cameras) with the "
-            f"reference view {names[ref]!r}; add views where the board is visible to them and to a linked camera"
-        )
-    # Views seen by one camera only constrain nothing once intrinsics are fixed.
-    used_views = sorted(j for j in T_wb
-                        if j == ref or refine_intrinsics or sum((c, j) in T_cb for c in cams) >= 2)
-    for j in sorted(set(T_wb) - set(used_views)):
-        for c in cams:
-            if (c, j) in T_cb:
-                rejected.append(RejectedView(c, names[j], "no other camera saw the board in this view"))
-                del T_cb[(c, j)]
+    T_cw, T_wb = _chain_poses(cams, L, ref, T_wb_ref, T_cb, {p: dets[p[0]][p[1]].n for p in T_cb}, names)
+    # With fixed intrinsics a view seen by one camera only constrains nothing.
+    pairs = []
+    for c, j in T_cb:
+        if j == ref or refine_intrinsics or sum((cc, j) in T_cb for cc in cams) >= 2:
+            pairs.append((c, j))
+        else:
+            rejected.append(RejectedView(c, names[j], "no other camera saw the board in this view"))
 
-    # 5. Bundle adjustment, dropping the worst (camera, view) while it exceeds the threshold.
-    cam_index = {c: i for i, c in enumerate(cams)}
-    K_arr = np.stack([K[c] for c in cams])
-    d_arr = np.stack([dist[c] for c in cams])
-    T_cw_arr = np.stack([T_cw[c] for c in cams])
-    pairs = sorted(T_cb, key=lambda p: (p[1], cam_index[p[0]]))
-    initial_rms = None
-    for _ in range(20):
-        view_index = {j: i for i, j in enumerate(sorted({j for _, j in pairs} | {ref}))}
-        T_wb_arr = np.stack([T_wb[j] for j in view_index])
-        obs_cam, obs_view, obj, img, owner = [], [], [], [], []
-        for p, (c, j) in enumerate(pairs):
-            d = dets[c][j]
-            obs_cam.append(np.full(d.n, cam_index[c]))
-            obs_view.append(np.full(d.n, view_index[j]))
-            obj.append(d.object_points)
-            img.append(d.image_points)
-            owner.append(np.full(d.n, p))
-        missing = [c for c in cams if not any(pc == c for pc, _ in pairs)]
-        if missing:
-            raise CalibrationError(f"cameras {missing} have no usable views left after rejecting poor views")
-        obs = Observations(np.concatenate(obs_cam), np.concatenate(obs_view), np.concatenate(obj), np.concatenate(img))
-        if progress is not None:
-            progress(0.75, f"bundle adjustment: {len(cams)} cameras, {len(view_index)} views, {len(obs.camera)} corners")
-        ba = bundle_adjust(obs, K_arr, d_arr, T_cw_arr, T_wb_arr, view_index[ref],
-                           refine_intrinsics=refine_intrinsics, fix_k3=options.fix_k3)
-        if initial_rms is None:
-            initial_rms = ba.initial_rms_px
-        owner = np.concatenate(owner)
-        pair_rms = np.array([_rms(ba.residuals[owner == p]) for p in range(len(pairs))])
-        worst = int(np.argmax(pair_rms))
-        if pair_rms[worst] <= options.max_view_error_px:
-            break
-        c, j = pairs[worst]
-        others = [p for p in pairs if p[1] == j and p != pairs[worst]]
-        if j == ref and not others:
-            warnings.append(f"reference view {names[ref]!r} keeps an error of {pair_rms[worst]:.2f} px in camera {c}")
-            break
-        rejected.append(RejectedView(c, names[j], f"reprojection error after adjustment {pair_rms[worst]:.2f} px > "
-                                     f"{options.max_view_error_px:g} px"))
-        pairs.remove((c, j))
-        if len(others) == 1 and j != ref:  # a view left with one camera constrains nothing
-            rejected.append(RejectedView(others[0][0], names[j], "no other camera saw the board in this view"))
-            pairs.remove(others[0])
-        # Restart from the adjusted solution.
-        T_cw_arr = ba.T_cam_world
-        for jj, i in view_index.items():
-            T_wb[jj] = ba.T_world_board[i]
-        K_arr, d_arr = ba.K, ba.dist
-    if progress is not None:
-        progress(0.95, f"bundle adjustment: RMS {initial_rms:.3f} -> {ba.rms_px:.3f} px")
+    # 4. Bundle adjustment with rejection of poor (camera, view) pairs.
+    adj = _adjust(cams, ref, K, dist, T_cw, T_wb, pairs, dets, names, refine_intrinsics, options, rejected, warnings,
+                  progress)
 
-    # 6. The rig and the report.
-    cameras = []
-    summaries = {}
-    view_errors = []
+    # 5. The rig and the report.
+    ba = adj.ba
+    cameras, summaries, view_errors = [], {}, []
     for i, c in enumerate(cams):
-        T_world_cam = _rigid_inverse(ba.T_cam_world[i])
-        cameras.append(Camera(c, sizes[c][0], sizes[c][1], ba.K[i], ba.dist[i], T_world_cam))
-        mine = [p for p, (pc, _) in enumerate(pairs) if pc == c]
-        for p in mine:
-            view_errors.append(ViewError(c, names[pairs[p][1]], int(np.sum(owner == p)), float(pair_rms[p])))
-        mask = np.isin(owner, mine)
+        cameras.append(Camera(c, sizes[c][0], sizes[c][1], ba.K[i], ba.dist[i], _rigid_inverse(ba.T_cam_world[i])))
+        mine = [p for p, (pc, _) in enumerate(adj.pairs) if pc == c]
+        view_errors += [ViewError(c, names[adj.pairs[p][1]], int(np.sum(adj.owner == p)), float(adj.pair_rms[p]))
+                        for p in mine]
+        mask = np.isin(adj.owner, mine)
         summaries[c] = CameraSummary(
             rms_px=_rms(ba.residuals[mask]), views=len(mine), corners=int(mask.sum()),
-            max_view_rms_px=float(pair_rms[mine].max()), intrinsics_rms_px=intr_rms[c],
+            max_view_rms_px=float(adj.pair_rms[mine].max()), intrinsics_rms_px=intr_rms[c],
         )
         if len(mine) < 3:
             warnings.append(f"camera {c}: only {len(mine)} shared views; its pose rests on few board poses, add views")
     report = CalibrationReport(
         rms_px=ba.rms_px,
-        initial_rms_px=float(initial_rms),
+        initial_rms_px=adj.initial_rms_px,
         per_camera=summaries,
         view_errors=tuple(view_errors),
         rejected=tuple(rejected),
         warnings=tuple(warnings),
         reference_view=names[ref],
-        views_used=tuple(names[j] for j in sorted({j for _, j in pairs})),
+        views_used=tuple(names[j] for j in sorted({j for _, j in adj.pairs})),
         refined_intrinsics=refine_intrinsics,
         evaluations=ba.evaluations,
     )
     if progress is not None:
-        progress(1.0, f"rig calibrated: RMS {ba.rms_px:.3f} px")
+        progress(1.0, f"rig calibrated: RMS {adj.initial_rms_px:.3f} -> {ba.rms_px:.3f} px")
     return CameraRig(tuple(cameras), "robot_base"), report
