@@ -289,6 +289,29 @@ def test_refining_intrinsics_in_the_adjustment_helps(rig_case) -> None:
     assert _pose_errors(refined, truth)[0] < 0.5 * _pose_errors(fixed, truth)[0]
 
 
+def test_rig_rejects_a_moved_board_and_lone_views(rig_case) -> None:
+    """A view where the board moved between cameras is dropped after the adjustment; a view that only
+    one camera saw is dropped before it; the poses stay accurate."""
+    truth, boards, views, _ = rig_case
+    views = {c: list(v) for c, v in views.items()}
+    moved = boards[5].copy()
+    moved[:3, 3] += [0.01, -0.008, 0.0]  # the board slid 13 mm before cam2's shot
+    cam2 = truth[2]
+    views["cam2"][5] = BoardViewRenderer(RIG_BOARD, cam2.K, cam2.dist, SIZE, supersample=3).render(cam2.T_cam_world @ moved)
+    blank = np.full((480, 640), 128, np.uint8)
+    for c in ("cam1", "cam2", "cam3"):
+        views[c][7] = blank
+    rig, report = calibrate_rig(views, RIG_BOARD, {c.name: (c.K, c.dist) for c in truth}, boards[0])
+    reasons = {(r.camera, r.view): r.reason for r in report.rejected}
+    assert reasons[("cam0", "7")] == "no other camera saw the board in this view"
+    assert reasons[("cam1", "7")] == "no board found"
+    assert reasons[("cam2", "5")].startswith("reprojection error after adjustment")
+    assert len(reasons) == 5, reasons
+    assert "7" not in report.views_used and "5" in report.views_used
+    pos, rot = _pose_errors(rig, truth)
+    assert pos < 0.002 and rot < 0.2 and report.rms_px < 0.5
+
+
 def test_rig_in_the_simulation_capture_cameras() -> None:
     """Ground truth from the MuJoCo scene's four capture cameras (1.25 m from the work area, f = 433 px,
     `rig_from_model`), with a 50 x 40 cm board moved around the capture target."""
