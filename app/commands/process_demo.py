@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hand", choices=("right", "left"), default="right", help="the demonstrating hand")
     p.add_argument("--mirrored", action="store_true",
                    help="mediapipe: the videos are mirrored selfie images (keeps MediaPipe's handedness labels)")
+    p.add_argument("--max-hands", type=int, choices=(1, 2), default=2,
+                   help="mediapipe: hands looked for (default 2, so the requested one is picked when both are in "
+                   "view; 1 is about 4x faster on video when only one hand is ever visible)")
     p.add_argument("--rate", type=float, help="trajectory rate, Hz (default: from the synchronized timestamps)")
     p.add_argument("--offset", action="append", default=[], metavar="NAME=SECONDS",
                    help="start time of a view's video on the common clock (default 0: started together)")
@@ -82,7 +85,7 @@ def _estimator(args: argparse.Namespace) -> HandEstimator:
         raise ValidationError("--keypoints2d is only used with --estimator imported")
     from demodiffusion_core.hand.estimators.mediapipe import MediaPipeConfig, MediaPipeEstimator
 
-    return MediaPipeEstimator(MediaPipeConfig(hand=args.hand, mirrored=args.mirrored))
+    return MediaPipeEstimator(MediaPipeConfig(hand=args.hand, mirrored=args.mirrored, max_num_hands=args.max_hands))
 
 
 def run(args: argparse.Namespace) -> int:
