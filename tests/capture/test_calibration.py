@@ -4,11 +4,14 @@ per-pixel remap through the distortion model)."""
 from __future__ import annotations
 
 import json
+import os
 import re
 
-import cv2
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering, before mujoco is first imported
 
-import numpy as np
+import cv2  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -18,7 +21,7 @@ from demodiffusion_core.capture.calibration import (
     calibrate_intrinsics,
     calibrate_rig,
 )
-from demodiffusion_core.capture.charuco import BoardViewRenderer, CharucoBoardSpec
+from demodiffusion_core.capture.charuco import BoardViewRenderer, CharucoBoardSpec, render_board
 from demodiffusion_core.capture.rig import Camera
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.capture_rig import rig_from_model
@@ -323,6 +326,62 @@ def test_rig_in_the_simulation_capture_cameras() -> None:
     pos, rot = _pose_errors(rig, list(truth.cameras))
     assert pos < 0.002 and rot < 0.2, (pos, rot)
     assert report.rms_px < 0.5 and rig.names == truth.names
+    assert all(s.views >= 10 for s in report.per_camera.values())
+
+
+def _add_board(spec: mujoco.MjSpec, config: SceneConfig) -> None:
+    """SIM_BOARD as a textured plane on a mocap body (moved per view)."""
+    spec.compiler.discardvisual = False  # keep the material (the URDF import discards visual assets)
+    rgb = np.repeat(render_board(SIM_BOARD, 200)[:, :, None], 3, 2)
+    tex = spec.add_texture(name="charuco", type=mujoco.mjtTexture.mjTEXTURE_2D, width=rgb.shape[1],
+                           height=rgb.shape[0], nchannel=3)
+    tex.data = rgb.tobytes()
+    mat = spec.add_material(name="charuco")
+    textures = list(mat.textures)
+    textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = "charuco"
+    mat.textures = textures
+    w, h = SIM_BOARD.size_m
+    body = spec.worldbody.add_body(name="charuco_board", mocap=True, pos=[0.5, 0.0, 0.3])
+    body.add_geom(name="charuco_board", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[w / 2, h / 2, 0.01],
+                  material="charuco", rgba=[1, 1, 1, 1], contype=0, conaffinity=0)
+
+
+def test_rig_from_mujoco_renders_of_the_capture_cameras() -> None:
+    """The board rendered by MuJoCo itself in the scene's four capture cameras, 640 x 480.
+
+    MuJoCo lays a 2-D texture on a plane with the image's first row at the plane's +y edge
+    and its columns along +x, so the board frame sits at the geom's (-w/2, +h/2) corner
+    with y = -y_geom and z = -z_geom (pinned by the accuracy figures below: a slip of a
+    texel or a flipped axis breaks them).
+    """
+    model = build_scene(additions=[_add_board])
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    truth = rig_from_model(model, data, width=SIZE[0], height=SIZE[1])
+    w, h = SIM_BOARD.size_m
+    T_geom_board = np.array([[1.0, 0, 0, -w / 2], [0, -1, 0, h / 2], [0, 0, -1, 0], [0, 0, 0, 1]])
+    boards = board_world_poses(SIM_BOARD, 20, seed=1, centre=SceneConfig().capture_target, spread=0.2)
+    mocap = model.body("charuco_board").mocapid[0]
+    try:
+        renderer = mujoco.Renderer(model, SIZE[1], SIZE[0])
+    except Exception as exc:  # pragma: no cover - depends on the machine's OpenGL
+        pytest.skip(f"no offscreen rendering here: {exc}")
+    views = {name: [] for name in truth.names}
+    with renderer:
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        for T in boards:
+            T_geom = T @ np.linalg.inv(T_geom_board)
+            data.mocap_pos[mocap] = T_geom[:3, 3]
+            data.mocap_quat[mocap] = Rotation.from_matrix(T_geom[:3, :3]).as_quat(scalar_first=True)
+            mujoco.mj_forward(model, data)
+            for name in truth.names:
+                renderer.update_scene(data, camera=name)
+                views[name].append(cv2.cvtColor(renderer.render(), cv2.COLOR_RGB2GRAY))
+    rig, report = calibrate_rig(views, SIM_BOARD, {c.name: (c.K, c.dist) for c in truth.cameras}, boards[0])
+    pos, rot = _pose_errors(rig, list(truth.cameras))
+    assert pos < 0.002 and rot < 0.2, (pos, rot)
+    assert report.rms_px < 0.5
     assert all(s.views >= 10 for s in report.per_camera.values())
 
 
