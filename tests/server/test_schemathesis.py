@@ -20,7 +20,6 @@ from server.api import create_app  # noqa: E402
 MAX_EXAMPLES = 10
 
 
-@pytest.mark.slow
 def test_no_server_errors(make_service, release_bytes) -> None:
     service = make_service(max_upload_bytes=300_000)
     demo_id = service.import_demo(release_bytes, "closelaptop.npy", "close_laptop").id
