@@ -443,7 +443,12 @@ def intrinsics_from_detections(
             )
         obj = [detections[i].object_points.astype(np.float32) for i in used]
         img = [detections[i].image_points.astype(np.float32) for i in used]
-        _, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, None, None, flags=flags, criteria=criteria)
+        try:
+            _, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, None, None, flags=flags,
+                                                           criteria=criteria)
+        except cv2.error as exc:
+            raise CalibrationError(f"{label}OpenCV could not calibrate from views {[names[i] for i in used][:12]} "
+                                   f"({str(exc).strip().splitlines()[-1]}); add varied, tilted views") from exc
         dist = np.asarray(dist, float).reshape(-1)[:5]
         poses = [_pose(r, t) for r, t in zip(rvecs, tvecs)]
         errs = [_view_errors(detections[i], K, dist, T) for i, T in zip(used, poses)]
@@ -478,7 +483,7 @@ def intrinsics_from_detections(
         rms_px=_rms(all_err),
         image_size=(int(image_size[0]), int(image_size[1])),
         views_used=tuple(names[i] for i in used),
-        T_cam_board=T_cam_board,
+        T_cam_board=as_array("T_cam_board", T_cam_board, (None, 4, 4)),
         view_errors=tuple(ViewError(camera, names[i], detections[i].n, float(e)) for i, e in zip(used, rms_view)),
         rejected=tuple(rejected),
         coverage=coverage,
@@ -590,7 +595,10 @@ def _board_poses(
             if det is not None:
                 rejected.append(RejectedView(camera, names[j], why))
             continue
-        ok, rvec, tvec = cv2.solvePnP(det.object_points, det.image_points, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        try:
+            ok, rvec, tvec = cv2.solvePnP(det.object_points, det.image_points, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        except cv2.error:
+            ok = False
         err = float("inf")
         if ok:
             rvec, tvec = cv2.solvePnPRefineLM(det.object_points, det.image_points, K, dist, rvec, tvec)

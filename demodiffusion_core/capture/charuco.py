@@ -179,8 +179,8 @@ class BoardPrint:
     dpi: float | None = None
 
     def to_dict(self) -> dict:
-        d = {"path": str(self.path), "page_size_mm": [1000 * v for v in self.page_size_m],
-             "board_size_mm": [1000 * v for v in self.board_size_m]}
+        d = {"path": str(self.path), "page_size_mm": [round(1000 * v, 4) for v in self.page_size_m],
+             "board_size_mm": [round(1000 * v, 4) for v in self.board_size_m]}
         if self.pixels is not None:
             d |= {"pixels": list(self.pixels), "dpi": self.dpi}
         return d
