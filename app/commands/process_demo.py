@@ -6,6 +6,10 @@ triangulates and filters, and writes into --out:
 - keypoints2d.npz: the synchronized per-view detections (what was triangulated; the
   input format of `demodiffusion triangulate`);
 - report.json: per-view counts, synchronization, triangulation figures, filtering.
+
+The views are video files (--video NAME=PATH, timestamps from each file, starting
+together unless --offset says otherwise) or a recording of `demodiffusion capture
+record` (--recording FILE.mcap: true capture times, the attached rig by default).
 """
 from __future__ import annotations
 
@@ -35,9 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the views by timestamp, triangulate into the rig's world frame and filter. Writes DIR/hand.npz, "
         "DIR/keypoints2d.npz and DIR/report.json.",
     )
-    p.add_argument("--rig", type=Path, required=True, help="the camera rig JSON")
-    p.add_argument("--video", action="append", default=[], metavar="NAME=PATH", required=True,
+    p.add_argument("--rig", type=Path, help="the camera rig JSON (default with --recording: the rig attached to it)")
+    p.add_argument("--video", action="append", default=[], metavar="NAME=PATH",
                    help="a view: rig camera name = its video file (repeat for every view, at least 2)")
+    p.add_argument("--recording", type=Path,
+                   help="instead of --video: an MCAP recording of `demodiffusion capture record` (every camera in it)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--estimator", choices=ESTIMATORS, default="mediapipe",
                    help="mediapipe (default, runs offline) or imported (--keypoints2d)")
@@ -91,7 +97,23 @@ def _estimator(args: argparse.Namespace) -> HandEstimator:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    videos = _pairs(args.video, "--video")
+    if bool(args.video) == (args.recording is not None):
+        raise ValidationError("give the views either as --video NAME=PATH ... or as --recording FILE.mcap")
+    if args.recording is not None:
+        from demodiffusion_core.capture.live import read_recording
+
+        recording = read_recording(args.recording)
+        if args.rig is None and recording.rig is None:
+            raise ValidationError(f"{args.recording}: no rig attached; give --rig")
+        rig = load_rig(args.rig) if args.rig is not None else recording.rig
+        videos = {name: (lambda view=view: view) for name, view in recording.views.items()}
+        if not recording.complete:
+            print(f"note: {args.recording} was not closed properly; read to its last complete record", file=sys.stderr)
+    else:
+        if args.rig is None:
+            raise ValidationError("--rig is needed with --video")
+        rig = load_rig(args.rig)
+        videos = _pairs(args.video, "--video")
     try:
         offsets = {k: float(v) for k, v in _pairs(args.offset, "--offset").items()}
     except ValueError as exc:
@@ -104,7 +126,6 @@ def run(args: argparse.Namespace) -> int:
         )
     except DemoDiffusionError as exc:
         raise DemoDiffusionError(f"bad option: {exc}") from exc
-    rig = load_rig(args.rig)
     bar = tqdm(total=1000, desc="process-demo", unit="‰", file=sys.stderr, leave=False)
 
     def progress(fraction: float, message: str) -> None:

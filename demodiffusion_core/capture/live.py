@@ -24,9 +24,14 @@ MCAP file as they come:
 
 A source is any object with the small `FrameSource` interface below, so recording
 is tested with fake sources on a machine without cameras.
+
+Reading back (`read_recording`): the attached rig and one `RecordedView` per camera,
+which reads like a video file, so `process_demo` processes a recording as it does
+videos (timestamps are the true capture times, on one clock for all cameras).
 """
 from __future__ import annotations
 
+import base64
 import json
 import os
 import queue
@@ -42,9 +47,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from demodiffusion_core.capture.rig import CameraRig
-from demodiffusion_core.capture.video import SyncError, synchronize
+from demodiffusion_core.capture.video import SyncError, VideoInfo, synchronize
 from demodiffusion_core.errors import DemoDiffusionError, ValidationError
-from demodiffusion_core.logs.mcap_io import McapLogWriter, timestamp, vector3
+from demodiffusion_core.logs.mcap_io import McapLogWriter, read_mcap, timestamp, vector3
 
 #: OpenCV indices probed by default.
 MAX_PROBE_INDEX = 10
@@ -527,3 +532,120 @@ def _sync_and_summarize(log: McapLogWriter, sources: Sequence[FrameSource], fram
                                "sync_error": sync_error})
     return {"seconds": elapsed, "cameras": cameras, "sync": sync, "sync_error": sync_error, "synced_frames": synced,
             "notes": tuple(notes)}
+
+
+# -------------------------------------------------------------------- reading back
+
+
+class RecordedView:
+    """One camera of a recording, read like a video (`capture.video.VideoReader`'s
+    interface: `info`, `frames(decode=...)`, `timestamps()`, `frames_read`, `notes`).
+
+    Timestamps are seconds from `origin_ns` (the recording's start), so the views of
+    one recording share a clock and synchronize by their true capture times.
+    """
+
+    def __init__(self, path: Path, name: str, messages: Sequence, origin_ns: int) -> None:
+        if not messages:
+            raise CameraError(f"{path}: camera {name!r} has no frames in the recording")
+        self.path, self.name = path, name
+        self._messages = messages
+        self._origin_ns = origin_ns
+        first = _decode_jpeg(messages[0].data, path, name, 0)
+        stamps = np.array([m.log_time_ns for m in messages], dtype=np.int64)
+        fps = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9) if len(stamps) > 1 and stamps[-1] > stamps[0] else 0.0
+        self.info = VideoInfo(path=path, width=first.shape[1], height=first.shape[0], fps=fps,
+                              frame_count=len(messages))
+        self._read = 0
+        self.notes: list[str] = []
+
+    def frames(self, *, decode: bool = True):
+        for i, m in enumerate(self._messages):
+            frame = _decode_jpeg(m.data, self.path, self.name, i) if decode else None
+            if frame is not None and frame.shape[:2] != (self.info.height, self.info.width):
+                raise CameraError(f"{self.path}: camera {self.name!r} frame {i} is {frame.shape[1]}x{frame.shape[0]}, "
+                                  f"expected {self.info.width}x{self.info.height} like its first frame")
+            self._read = i + 1
+            yield frame
+
+    @property
+    def frames_read(self) -> int:
+        return self._read
+
+    def timestamps(self) -> tuple[np.ndarray, str]:
+        stamps = np.array([m.log_time_ns for m in self._messages[: self._read]], dtype=np.int64)
+        seconds = (stamps - self._origin_ns) / 1e9
+        if len(seconds) > 1 and not np.all(np.diff(seconds) > 0):
+            i = int(np.argmin(np.diff(seconds) > 0))
+            raise CameraError(f"{self.path}: camera {self.name!r} frame times not increasing at frame {i + 1}")
+        return seconds, "recording"
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "RecordedView":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _decode_jpeg(data: object, path: Path, name: str, index: int) -> np.ndarray:
+    if not isinstance(data, dict) or not isinstance(data.get("data"), str):
+        raise CameraError(f"{path}: camera {name!r} message {index} is not a foxglove.CompressedImage")
+    try:
+        raw = base64.b64decode(data["data"], validate=True)
+    except ValueError as exc:
+        raise CameraError(f"{path}: camera {name!r} frame {index}: image data is not base64 ({exc})") from exc
+    bgr = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise CameraError(f"{path}: camera {name!r} frame {index}: not a decodable {data.get('format', '?')} image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """A recording made by `record`, read back.
+
+    Attributes:
+        path: the MCAP file.
+        rig: the rig attached (rig.json), or None when recorded without one.
+        views: camera name -> its frames, readable like a video.
+        complete: the file was closed properly (a cut-off file is read to its last
+            complete record).
+    """
+
+    path: Path
+    rig: CameraRig | None
+    views: dict[str, RecordedView]
+    complete: bool
+
+
+def read_recording(path: str | os.PathLike) -> Recording:
+    """Read an MCAP recording of `record` (tolerates a file cut short).
+
+    Raises:
+        CameraError: no camera image topics; an image that does not decode.
+        McapLogError: not an MCAP file, or damaged inside.
+    """
+    path = Path(path)
+    contents = read_mcap(path)
+    prefix, suffix = "/cameras/", "/image"
+    topics = [t for t, schema in contents.topics.items()
+              if t.startswith(prefix) and t.endswith(suffix) and schema == IMAGE_SCHEMA]
+    if not topics:
+        raise CameraError(f"{path}: no /cameras/<name>/image topics of {IMAGE_SCHEMA}; expected a capture recording")
+    rig = None
+    for att in contents.attachments:
+        if att.name == "rig.json":
+            try:
+                rig = CameraRig.from_dict(json.loads(att.data), label=f"{path} rig.json")
+            except ValueError as exc:
+                raise CameraError(f"{path}: its rig.json attachment is not a rig ({exc})") from exc
+    by_topic = {t: contents.on(t) for t in topics}
+    started = [int(json.loads(contents.metadata["recording"]["started_ns"]))] if (
+        "recording" in contents.metadata and "started_ns" in contents.metadata["recording"]) else []
+    origin = min(started + [m[0].log_time_ns for m in by_topic.values() if m])
+    views = {t[len(prefix):-len(suffix)]: RecordedView(path, t[len(prefix):-len(suffix)], msgs, origin)
+             for t, msgs in by_topic.items()}
+    return Recording(path=path, rig=rig, views=views, complete=contents.complete)

@@ -19,7 +19,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Union
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from demodiffusion_core.types import SMOOTHINGS, HandTrajectory, RetargetParams
 
 #: Called as progress(fraction done in [0, 1], what is happening).
 JobProgress = Callable[[float, str], None]
+#: A view given as a video file, or as a function that opens a reader with
+#: `VideoReader`'s interface (a recorded camera: `capture.live.RecordedView`).
+ViewSource = Union[str, os.PathLike, Callable[[], VideoReader]]
 
 _RETARGET = RetargetParams()
 #: Share of the progress bar given to hand estimation (decoding and detection).
@@ -172,7 +175,11 @@ class ProcessReport:
         return out
 
 
-def _check_views(rig: CameraRig, videos: Mapping[str, str | os.PathLike]) -> None:
+def _open_view(source: ViewSource) -> VideoReader:
+    return source() if callable(source) else VideoReader(source)
+
+
+def _check_views(rig: CameraRig, videos: Mapping[str, ViewSource]) -> None:
     if len(videos) < 2:
         raise ValidationError(f"{len(videos)} video(s) given ({', '.join(videos) or 'none'}); "
                               "expected at least 2 views to triangulate")
@@ -182,23 +189,23 @@ def _check_views(rig: CameraRig, videos: Mapping[str, str | os.PathLike]) -> Non
 
 
 def _estimate_view(
-    name: str, path: Path, estimator: HandEstimator, report: Callable[[int], None]
+    name: str, source: ViewSource, estimator: HandEstimator, report: Callable[[int], None]
 ) -> tuple[ViewKeypoints, np.ndarray, dict, list[str]]:
-    with VideoReader(path) as reader:
+    with _open_view(source) as reader:
         keypoints = estimator.estimate_video(reader.frames(decode=estimator.needs_pixels), report, view=name)
         timestamps, source = reader.timestamps()
         if keypoints.num_frames != reader.frames_read:
             raise DemoDiffusionError(f"estimator {estimator.name!r} returned {keypoints.num_frames} frames for view "
                                      f"{name!r}, whose video has {reader.frames_read}; expected one per frame")
         info = reader.info
-        view = {"video": str(path), "width": info.width, "height": info.height, "fps": info.fps,
+        view = {"video": str(reader.path), "width": info.width, "height": info.height, "fps": info.fps,
                 "frames": reader.frames_read, "timestamp_source": source, **keypoints.summary()}
         return keypoints, timestamps, view, list(reader.notes)
 
 
 def process_demo(
     rig: CameraRig,
-    videos: Mapping[str, str | os.PathLike],
+    videos: Mapping[str, ViewSource],
     estimator: HandEstimator,
     config: ProcessConfig | None = None,
     progress: JobProgress | None = None,
@@ -207,7 +214,8 @@ def process_demo(
 
     Args:
         rig: the calibrated cameras; every view must be one of them.
-        videos: view (rig camera name) -> video file; at least 2.
+        videos: view (rig camera name) -> video file (or a `ViewSource` opener);
+            at least 2.
         estimator: the per-view hand estimator.
         config: triangulation, filtering, sync and rate settings.
         progress: called as progress(fraction, message).
@@ -227,14 +235,14 @@ def process_demo(
     if unknown_offsets:
         raise ValidationError(f"offsets for view(s) {unknown_offsets} without a video, expected some of {list(videos)}")
     say = progress or (lambda fraction, message: None)
-    paths = {v: Path(p) for v, p in videos.items()}
+    paths = {v: p if callable(p) else Path(p) for v, p in videos.items()}
     counts = {}
     for v, path in paths.items():  # fail fast: every video opens and matches its camera
-        with VideoReader(path) as reader:
+        with _open_view(path) as reader:
             cam = rig.camera(v)
             info = reader.info
             if (info.width, info.height) != (cam.width, cam.height):
-                raise ValidationError(f"view {v!r}: video {path} is {info.width}x{info.height} but the rig's camera is "
+                raise ValidationError(f"view {v!r}: video {reader.path} is {info.width}x{info.height} but the rig's camera is "
                                       f"{cam.width}x{cam.height}; expected the calibrated image size")
             counts[v] = info.frame_count
     total = sum(counts.values()) or len(paths)

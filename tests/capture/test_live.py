@@ -20,6 +20,7 @@ from demodiffusion_core.capture.live import (
     image_topic,
     list_cameras,
     open_sources,
+    read_recording,
     record,
 )
 from demodiffusion_core.capture.rig import Camera, CameraRig, save_rig
@@ -30,14 +31,24 @@ COLORS = {"left": (220, 40, 40), "right": (40, 220, 40), "top": (40, 40, 220)}
 
 class FakeCamera:
     """A FrameSource that paces itself at `fps`: a uniform frame of the camera's colour
-    with the frame number written in the red channel of the top-left block."""
+    with the frame number written in the red channel of the top-left block (or, with
+    `draw`, the image `draw(frame_number)`). Frames are stamped with the host time on
+    arrival, or with `device_clock` at their scheduled time, as a camera with its own
+    exposure clock does (immune to this busy machine's scheduling jitter)."""
 
-    def __init__(self, name: str, fps: float, fail_after: int | None = None) -> None:
-        self.name, self.fps, self.width, self.height = name, fps, W, H
+    def __init__(self, name: str, fps: float, fail_after: int | None = None, draw=None, size=(W, H),
+                 device_clock: bool = False) -> None:
+        self.name, self.fps, (self.width, self.height) = name, fps, size
         self.fail_after = fail_after
+        self.draw = draw
+        self.device_clock = device_clock
         self.count = 0
         self._next = time.monotonic()
+        self._base_ns = time.time_ns()
         self.closed = False
+
+    def _stamp(self) -> int:
+        return self._base_ns + round(self.count * 1e9 / self.fps) if self.device_clock else time.time_ns()
 
     def read(self):
         if self.fail_after is not None and self.count >= self.fail_after:
@@ -47,11 +58,16 @@ class FakeCamera:
         if delay > 0:
             time.sleep(delay)
         self._next += 1.0 / self.fps
+        if self.draw is not None:
+            stamp = self._stamp()
+            self.count += 1
+            return self.draw(self.count - 1), stamp
         img = np.empty((H, W, 3), np.uint8)
         img[:] = COLORS[self.name]
         img[:40, :40, 0] = (self.count * 10) % 256
+        stamp = self._stamp()
         self.count += 1
-        return img, time.time_ns()
+        return img, stamp
 
     def close(self) -> None:
         self.closed = True
@@ -166,3 +182,47 @@ def test_no_cameras_is_said_clearly(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert "no cameras found (probed /dev/video0..9" in err
     assert not (tmp_path / "r.mcap").exists()
+
+
+def test_a_recording_reads_back_and_processes_like_videos(tmp_path: Path, capsys) -> None:
+    """Record a drawn hand with two fake parallel cameras (0.8 m apart, f = 600 px, the
+    hand 160 px apart in the two images: depth f B / d = 3.0 m), then run process-demo
+    on the recording with MediaPipe: the rig comes from the file, the views sync by
+    their capture times."""
+    from bench.mediapipe import drawn_hand
+
+    f, baseline, disparity = 600.0, 0.8, 160.0
+    cams = []
+    for name, x in (("c0", -baseline / 2), ("c1", baseline / 2)):
+        T = np.eye(4)
+        T[0, 3] = x
+        cams.append(Camera(name, 640, 480, [[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]], np.zeros(5), T))
+    rig = CameraRig(tuple(cams))
+    views = {name: [drawn_hand(scale=0.7, center=(320 + shift + 2 * i, 300))[0] for i in range(12)]
+             for name, shift in (("c0", disparity / 2), ("c1", -disparity / 2))}  # drawn ahead: cheap reads
+    sources = [FakeCamera(name, 15, size=(640, 480), device_clock=True, draw=lambda i, im=images: im[i % len(im)])
+               for name, images in views.items()]
+    report = record(sources, tmp_path / "rec.mcap", 0.6, rig=rig)
+    back = read_recording(tmp_path / "rec.mcap")
+    assert back.complete and back.rig.names == ("c0", "c1")
+    for s in sources:
+        view = back.views[s.name]
+        assert view.info.frame_count == report.cameras[s.name]["frames"] == s.count
+        frames = list(view.frames())
+        assert len(frames) == s.count and frames[0].shape == (480, 640, 3)
+        ts, _ = view.timestamps()
+        assert 0 <= ts[0] < 0.2 and np.all(np.diff(ts) > 0)
+    assert main(["process-demo", "--recording", str(tmp_path / "rec.mcap"), "--out", str(tmp_path / "out"),
+                 "--no-filter", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["frames"] >= min(s.count for s in sources) - 1
+    assert all(v["frames_with_hand"] == v["frames"] for v in result["views"].values())
+    from demodiffusion_core.hand.io import load_npz
+
+    traj, _ = load_npz(result["hand"])
+    depth = traj.keypoints[..., 2][traj.valid]
+    assert np.median(depth) == pytest.approx(f * baseline / disparity, rel=0.03)
+
+    (tmp_path / "junk.mcap").write_bytes(b"not mcap")
+    assert main(["process-demo", "--recording", str(tmp_path / "junk.mcap"), "--out", str(tmp_path / "o2")]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
