@@ -191,7 +191,9 @@ def save_board_png(spec: CharucoBoardSpec, path: str | os.PathLike, dpi: float =
     """Write the board as a PNG that prints at true scale at `dpi` (stored in the file).
 
     The square size in pixels is rounded to an integer; `ValidationError` if that changes
-    the printed square size by more than 0.5% (ask for a higher dpi then).
+    the printed square size by more than 0.1% (a scale error that large already moves a
+    camera 1 m away by 1 mm; ask for another dpi then). Printers scale too: measure a
+    printed square and calibrate with the measured size.
 
     Args:
         dpi: print resolution, dots per inch.
@@ -204,11 +206,11 @@ def save_board_png(spec: CharucoBoardSpec, path: str | os.PathLike, dpi: float =
         raise ValidationError(f"dpi: {dpi!r}, expected a positive resolution")
     exact = spec.square_size / METRES_PER_INCH * dpi
     pps = int(round(exact))
-    if pps < 8 or abs(pps - exact) / exact > 0.005:
+    if pps < 8 or abs(pps - exact) / exact > 0.001:
         raise ValidationError(
             f"dpi: {dpi:g} gives {exact:.2f} pixels per {1000 * spec.square_size:g} mm square, which rounds to "
             f"{pps} ({100 * abs(pps - exact) / exact:.2f}% off); expected a dpi where a square is a whole number "
-            "of pixels within 0.5% (try 300 or 600)"
+            "of pixels within 0.1% (try 300 or 600)"
         )
     margin_px = int(round(margin / METRES_PER_INCH * dpi))
     img = render_board(spec, pps, margin_px)

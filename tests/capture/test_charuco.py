@@ -76,20 +76,20 @@ def test_render_board_is_exact_and_detectable() -> None:
 
 
 def test_png_prints_at_true_scale(tmp_path) -> None:
-    printed = save_board_png(SPEC, tmp_path / "b.png", dpi=100, margin=0.01)
+    printed = save_board_png(SPEC, tmp_path / "b.png", dpi=200, margin=0.01)
     im = Image.open(printed.path)
-    assert im.info["dpi"] == pytest.approx((100, 100), abs=0.01)
-    pps = round(0.04 / 0.0254 * 100)  # 157 px per 40 mm square
-    margin = round(0.01 / 0.0254 * 100)
+    assert im.info["dpi"] == pytest.approx((200, 200), abs=0.01)
+    pps = round(0.04 / 0.0254 * 200)  # 315 px per 40 mm square (314.96)
+    margin = round(0.01 / 0.0254 * 200)
     assert im.size == (7 * pps + 2 * margin, 5 * pps + 2 * margin) == printed.pixels
-    assert printed.board_size_m == pytest.approx((7 * pps * 0.0254 / 100, 5 * pps * 0.0254 / 100))
-    assert abs(printed.board_size_m[0] / 0.28 - 1) < 0.005
+    assert printed.board_size_m == pytest.approx((7 * pps * 0.0254 / 200, 5 * pps * 0.0254 / 200))
+    assert abs(printed.board_size_m[0] / 0.28 - 1) < 0.001
     det = detect_board(np.asarray(im), SPEC)
     assert det.n == 24
     spacing = np.diff(det.image_points[np.argsort(det.ids)][:6, 0])
     assert spacing == pytest.approx(np.full(5, pps), abs=0.05)
-    with pytest.raises(ValidationError, match=r"dpi: 10 gives 15.75 pixels per 40 mm square"):
-        save_board_png(SPEC, tmp_path / "c.png", dpi=10)
+    with pytest.raises(ValidationError, match=r"dpi: 100 gives 157.48 pixels per 40 mm square, which rounds to 157"):
+        save_board_png(SPEC, tmp_path / "c.png", dpi=100)
 
 
 def _pdf_streams(data: bytes) -> list[bytes]:
