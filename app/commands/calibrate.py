@@ -144,11 +144,11 @@ def _progress_bar(desc: str):
     """A tqdm bar on stderr driven by the core's progress(fraction, message) callback."""
     from tqdm import tqdm
 
-    bar = tqdm(total=1000, desc=desc, file=sys.stderr, leave=False, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+    bar = tqdm(total=1000, desc=desc, file=sys.stderr, leave=False, bar_format="{percentage:3.0f}%|{bar}| {desc}")
 
     def update(fraction: float, message: str) -> None:
         bar.n = int(round(1000 * min(max(fraction, 0.0), 1.0)))
-        bar.set_postfix_str(message, refresh=False)
+        bar.set_description_str(f"{desc}: {message}", refresh=False)
         bar.refresh()
 
     return bar, update

@@ -518,7 +518,7 @@ def calibrate_intrinsics(
     dets = _detect_all(images, CharucoFinder(board), names, progress, (0.0, 0.9), "")
     result = intrinsics_from_detections(dets, names, size, board, options)
     if progress is not None:
-        progress(1.0, f"intrinsics: RMS {result.rms_px:.3f} px over {len(result.views_used)} views")
+        progress(1.0, f"RMS {result.rms_px:.3f} px over {len(result.views_used)} views")
     return result
 
 
