@@ -32,6 +32,9 @@ def _check_intrinsics(name: str, K: np.ndarray) -> None:
         raise ValidationError(f"{name}: focal lengths fx={fx}, fy={fy}, expected > 0")
     if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
         raise ValidationError(f"{name}: {K.tolist()}, expected an upper-triangular K with K[2] = [0, 0, 1]")
+    if K[0, 1] != 0:
+        # OpenCV's camera model (projectPoints, undistortPoints, calibrateCamera) has no skew.
+        raise ValidationError(f"{name}: skew K[0, 1] = {K[0, 1]}, expected 0 (OpenCV's pinhole model has no skew)")
     if not (np.isfinite(cx) and np.isfinite(cy)):
         raise ValidationError(f"{name}: principal point ({cx}, {cy}) is not finite")
 
@@ -131,7 +134,7 @@ class Camera:
         xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         K = self.K
-        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        u = K[0, 0] * xd + K[0, 2]
         v = K[1, 1] * yd + K[1, 2]
         return np.stack([u, v], axis=-1)
 

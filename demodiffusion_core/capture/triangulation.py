@@ -177,7 +177,7 @@ def undistort_pixels(camera: Camera, pixels: np.ndarray, iterations: int = 20) -
     """
     K = camera.K
     y = (pixels[..., 1] - K[1, 2]) / K[1, 1]
-    x = (pixels[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    x = (pixels[..., 0] - K[0, 2]) / K[0, 0]  # Camera rejects skew
     k1, k2, p1, p2, k3 = camera.dist
     if not np.any(camera.dist):
         return np.stack([x, y], axis=-1)

@@ -225,3 +225,9 @@ def test_sim_rig_projects_where_mujoco_renders() -> None:
             assert len(us) > 3, cam.name
             uv = cam.project(centre)
             assert np.hypot(us.mean() - uv[0], vs.mean() - uv[1]) < 0.5, cam.name
+
+
+def test_skewed_intrinsics_are_rejected_with_the_reason() -> None:
+    K = [[600.0, 5.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]
+    with pytest.raises(ValidationError, match="skew"):
+        Camera("skewed", 640, 480, K, np.zeros(5), np.eye(4))
