@@ -56,6 +56,7 @@ class BundleResult:
         initial_rms_px: RMS reprojection distance at the start.
         rms_px: RMS reprojection distance at the end.
         evaluations: residual evaluations used.
+        converged: the solver met a tolerance (False: it hit `max_evaluations`).
         message: the solver's stop reason.
     """
 
@@ -67,6 +68,7 @@ class BundleResult:
     initial_rms_px: float
     rms_px: float
     evaluations: int
+    converged: bool
     message: str
 
 
@@ -197,5 +199,6 @@ def bundle_adjust(
         initial_rms_px=float(np.sqrt(np.mean(np.sum(r0.reshape(M, 2) ** 2, 1)))),
         rms_px=float(np.sqrt(np.mean(np.sum(res ** 2, 1)))),
         evaluations=int(sol.nfev),
+        converged=bool(sol.status > 0),
         message=str(sol.message),
     )

@@ -706,6 +706,9 @@ def _adjust(
         # Start the next round from this solution.
         T_cw_arr, K_arr, d_arr = ba.T_cam_world, ba.K, ba.dist
         T_wb.update({jj: ba.T_world_board[i] for jj, i in view_index.items()})
+    if not ba.converged:
+        warnings.append(f"bundle adjustment stopped after {ba.evaluations} evaluations without converging "
+                        f"({ba.message}); the poses may be off, add varied views")
     return _Adjusted(ba, tuple(pairs), owner, pair_rms, float(initial))
 
 

@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 import pytest
 from scipy.spatial.transform import Rotation
 
+from demodiffusion_core.capture.bundle import Observations, bundle_adjust, project
 from demodiffusion_core.capture.calibration import (
     CalibrationError,
     CalibrationOptions,
@@ -422,3 +423,42 @@ def test_rig_bad_input(rig_case) -> None:
     hidden = {c: [blank, *v[1:5]] for c, v in views.items()}
     with pytest.raises(CalibrationError, match="reference view '0': no camera sees the board"):
         calibrate_rig(hidden, RIG_BOARD, intr, reference_view=0)
+
+
+def test_bundle_adjustment_on_exact_observations() -> None:
+    """`project` is cv2.projectPoints; from poses 1-2 cm and 1-2 deg off, the adjustment returns the truth."""
+    rng = np.random.default_rng(4)
+    truth = rig_truth()
+    boards = board_world_poses(RIG_BOARD, 6, seed=2)
+    X = RIG_BOARD.corner_points()
+    cam_idx, view_idx, obj, img = [], [], [], []
+    for i, cam in enumerate(truth):
+        for j, T in enumerate(boards):
+            Tc = cam.T_cam_world @ T
+            uv, _ = cv2.projectPoints(X, cv2.Rodrigues(Tc[:3, :3])[0], Tc[:3, 3], cam.K, cam.dist)
+            cam_idx.append(np.full(len(X), i))
+            view_idx.append(np.full(len(X), j))
+            obj.append(X)
+            img.append(uv.reshape(-1, 2))
+    obs = Observations(np.concatenate(cam_idx), np.concatenate(view_idx), np.concatenate(obj), np.concatenate(img))
+    K = np.stack([c.K for c in truth])
+    dist = np.stack([c.dist for c in truth])
+    # The projection model against OpenCV's, at the true poses.
+    T_cw = np.stack([c.T_cam_world for c in truth])
+    Tc = T_cw[obs.camera] @ np.stack(boards)[obs.view]
+    mine = project(K[obs.camera], dist[obs.camera], Tc[:, :3, :3], Tc[:, :3, 3], obs.object_points)
+    assert np.abs(mine - obs.image_points).max() < 1e-9
+
+    def perturb(T: np.ndarray) -> np.ndarray:
+        out = T.copy()
+        out[:3, :3] = Rotation.from_rotvec(np.radians(rng.uniform(-2, 2, 3))).as_matrix() @ T[:3, :3]
+        out[:3, 3] += rng.uniform(-0.02, 0.02, 3)
+        return out
+
+    start_cams = np.stack([perturb(T) for T in T_cw])
+    start_boards = np.stack([boards[0]] + [perturb(T) for T in boards[1:]])
+    ba = bundle_adjust(obs, K, dist, start_cams, start_boards, reference_view=0)
+    assert ba.converged and ba.initial_rms_px > 10 and ba.rms_px < 1e-6
+    assert np.abs(ba.T_cam_world - T_cw).max() < 1e-7
+    assert np.abs(ba.T_world_board - np.stack(boards)).max() < 1e-7
+    assert np.abs(ba.T_world_board[0] - boards[0]).max() < 1e-12  # the reference board is held fixed
