@@ -146,7 +146,6 @@ def test_intrinsics_recover_focal_length_without_distortion(views_no_dist) -> No
     assert d["views_used"] == len(res.views_used) and d["rms_px"] == pytest.approx(res.rms_px)
 
 
-@pytest.mark.slow
 def test_intrinsics_recover_distortion() -> None:
     r = BoardViewRenderer(BOARD, K_TRUE, DIST_TRUE, SIZE, supersample=3)
     images = [r.render(T) for T in intrinsics_poses(BOARD, 16, seed=5)]
