@@ -7,7 +7,7 @@ import importlib
 from app.output import emit
 
 #: Each names a module `bench.<name>` with `run(repeats) -> dict` and `describe(dict) -> str`.
-BENCHMARKS = ("retarget", "sim", "policy", "refine", "triangulate", "mediapipe", "api")
+BENCHMARKS = ("retarget", "sim", "policy", "refine", "triangulate", "mediapipe", "api", "studio")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
