@@ -249,3 +249,30 @@ def test_cli_process_demo_with_mediapipe_on_a_drawn_stereo_pair(tmp_path: Path, 
     assert np.median(depth) == pytest.approx(f * baseline / disparity, rel=0.03)
     assert np.all(np.abs(depth - f * baseline / disparity) < 0.1 * f * baseline / disparity)
     assert result["reprojection_error_px"]["median"] < 3.0
+
+
+def test_cli_offset_aligns_a_camera_that_started_late(world, videos, tmp_path: Path, capsys) -> None:
+    """One camera started 3 frames (0.2 s) late: its file's frame k shows true frame
+    k + 3. With --offset NAME=0.2 the views sync on the common clock."""
+    rig, truth, bg = world
+    late = rig.names[3]
+    clean, _ = synthetic_views(rig, truth, ViewCorruption(noise_px=0.5, outlier_rate=0, dropout_rate=0),
+                               np.random.default_rng(6))
+    folder = tmp_path / "kp"
+    folder.mkdir()
+    for c, name in enumerate(rig.names):
+        np.save(folder / f"{name}.npy", clean.points[c][3:] if name == late else clean.points[c])
+    late_video = _write_video(tmp_path / "late.avi", bg[late], rig.camera(late).project(truth[3:]), FPS)
+    argv = ["process-demo", "--rig", str(save_rig(rig, tmp_path / "rig.json")), "--out", str(tmp_path / "out"),
+            "--estimator", "imported", "--keypoints2d", str(folder), "--no-filter", "--json",
+            "--offset", f"{late}=0.2"]
+    for name, path in {**videos, late: late_video}.items():
+        argv += ["--video", f"{name}={path}"]
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    traj, _ = load_npz(result["hand"])
+    assert traj.num_frames == FRAMES - 3
+    assert traj.timestamps[0] == pytest.approx(0.2)
+    assert np.max(_errors_mm(traj, truth[3:])) < 5.0
+    assert main(argv[:-2] + ["--offset", f"{late}=soon"]) == 2
+    assert "expected NAME=SECONDS" in capsys.readouterr().err
