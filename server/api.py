@@ -3,7 +3,7 @@
 `create_app(service, token=..., cors_origins=...)` builds the app:
 - routes as listed in issue 7 (OpenAPI at /openapi.json, Swagger UI at /docs);
 - every error is a JSON body `{"error": "<type>", "detail": "<what was wrong>"}`:
-  service errors with their status (404, 409, 413, 501), core validation errors and
+  service errors with their status (404, 409, 413), core validation errors and
   request validation 422, unknown routes 404, anything unexpected 500;
 - uploads are limited while they are read (413 as soon as the body passes the limit);
 - with a token, every route (the landing page, static files and the docs included)
@@ -16,6 +16,7 @@ blocking calls never stall the event loop.
 from __future__ import annotations
 
 import hmac
+import json
 from pathlib import Path
 from typing import Annotated, Sequence
 
@@ -27,7 +28,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from demodiffusion_core.errors import DemoDiffusionError
+from demodiffusion_core.errors import DemoDiffusionError, ValidationError
 from server.errors import PayloadTooLargeError, ServiceError
 from server.schemas import (
     ID_PATTERN,
@@ -52,7 +53,7 @@ from server.service import StudioService
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 #: Multipart framing and form fields allowed on top of the file size limit.
 FORM_OVERHEAD_BYTES = 64 * 1024
-_ERRORS = {code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 501)}
+_ERRORS = {code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422)}
 
 Id = Annotated[str, PathParam(pattern=ID_PATTERN, description="e.g. demo-0123456789ab")]
 
@@ -194,6 +195,33 @@ def _read_upload(service: StudioService, upload: UploadFile, what: str) -> bytes
     return data
 
 
+def _json_value(text: str, what: str) -> object:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValidationError(f"{what}: not JSON ({exc})") from exc
+
+
+def _json_object(text: str, what: str) -> dict:
+    value = _json_value(text, what)
+    if not isinstance(value, dict):
+        raise ValidationError(f"{what}: a JSON {type(value).__name__}, expected an object")
+    return value
+
+
+def _calibration_views(service: StudioService, uploads: list[UploadFile]) -> dict[str, list[bytes]]:
+    """CAMERA__VIEW.ext uploads -> camera -> images in view order (b"" where a camera lacks a view)."""
+    by_camera: dict[str, dict[str, bytes]] = {}
+    for upload in uploads:
+        stem = Path(upload.filename or "").stem
+        camera, sep, view = stem.partition("__")
+        if not sep or not camera or not view:
+            raise ValidationError(f"image {upload.filename!r}: expected a name CAMERA__VIEW.png")
+        by_camera.setdefault(camera, {})[view] = _read_upload(service, upload, "image")
+    views = sorted({v for images in by_camera.values() for v in images})
+    return {cam: [images.get(v, b"") for v in views] for cam, images in by_camera.items()}
+
+
 def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one short function per route
     @app.get("/", include_in_schema=False)
     def landing() -> Response:
@@ -303,6 +331,18 @@ def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one sho
     def add_rig(file: Annotated[UploadFile, File(description="rig JSON (capture.rig format)")],
                 name: Annotated[str | None, Form(max_length=200)] = None) -> RigInfo:
         return s.add_rig(_read_upload(s, file, "rig"), name)
+
+    @app.post("/api/rigs/calibrate", response_model=JobInfo, status_code=202, responses=_ERRORS)
+    def calibrate_rig(images: Annotated[list[UploadFile], File(description="board images named CAMERA__VIEW.png "
+                                                                 "(view VIEW of camera CAMERA; the same VIEW names across "
+                                                                 "cameras are the same instant)")],
+                      board: Annotated[str, Form(max_length=2000, description="JSON: CharucoBoardSpec fields")],
+                      name: Annotated[str | None, Form(max_length=200)] = None,
+                      T_world_board: Annotated[str | None, Form(max_length=2000, description=(
+                          "JSON 4x4: the board's pose in the robot base frame in the first view, metres"))] = None,
+                      ) -> JobInfo:
+        pose = None if T_world_board is None else _json_value(T_world_board, "T_world_board")
+        return s.calibrate_rig(_calibration_views(s, images), _json_object(board, "board"), name, T_world_board=pose)
 
     @app.get("/api/rigs", response_model=list[RigInfo])
     def list_rigs() -> list[RigInfo]:

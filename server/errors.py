@@ -37,11 +37,5 @@ class UnauthorizedError(ServiceError):
     status = 401
 
 
-class UnavailableError(ServiceError):
-    """A feature this build of the core cannot provide (the detail says what is missing)."""
-
-    status = 501
-
-
 class Cancelled(Exception):
     """Raised inside a running job when its cancellation was requested (cooperative)."""

@@ -10,6 +10,7 @@ choice (the `studio` command sets it).
 """
 from __future__ import annotations
 
+import shutil
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from demodiffusion_core.preview import preview as run_preview
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.rollout import METHODS, ExecutorConfig
 from demodiffusion_core.types import HandTrajectory, RetargetParams
-from server.errors import NotFoundError, PayloadTooLargeError, UnavailableError
+from server.errors import NotFoundError, PayloadTooLargeError
 from server.jobs import JobContext, JobRunner
 from server.schemas import (
     DemoData,
@@ -266,12 +267,64 @@ class StudioService:
 
     def import_demo_from_videos(self, videos: dict[str, bytes], rig_id: str, task: str,
                                 prompt: str | None = None) -> JobInfo:
-        """Multi-view videos -> keypoints. Needs the capture pipeline (per-view hand
-        estimation and triangulation), which demodiffusion_core does not have yet."""
-        self.get_rig(rig_id)
-        raise UnavailableError("processing multi-view videos needs the capture pipeline (per-view hand estimation "
-                               "and triangulation), which this build of demodiffusion_core does not include; "
-                               "import triangulated keypoints (.npy/.npz) instead")
+        """Multi-view videos of a hand (view name = rig camera name) -> a demo, as a job
+        (`capture.process.process_demo` with MediaPipe per view, then triangulation and
+        filtering); the job's result is `{"demo_id": ...}`. The videos, the rig and the
+        processing report are kept in the demo's folder."""
+        from demodiffusion_core.sim.tasks import make_task
+
+        task_obj = make_task(task)
+        rig = self._load_rig(rig_id)
+        if len(videos) < 2:
+            raise ValidationError(f"videos: {len(videos)} given, expected at least 2 views")
+        unknown = sorted(set(videos) - set(rig.names))
+        if unknown:
+            raise ValidationError(f"videos: view(s) {unknown} are not cameras of rig {rig_id}; expected some of "
+                                  f"{list(rig.names)}")
+        self._check_size(sum(len(v) for v in videos.values()), "videos")
+        job_id = self.storage.new_id("jobs")
+        scratch = self.storage.scratch(job_id)
+        try:
+            paths = {}
+            for view, data in videos.items():
+                paths[view] = atomic_write(scratch / f"{view}.video", lambda f, data=data: f.write(data))
+        except BaseException:
+            shutil.rmtree(scratch, ignore_errors=True)
+            raise
+
+        def job(ctx: JobContext) -> dict:
+            from demodiffusion_core.capture.process import process_demo
+            from demodiffusion_core.hand.estimators.mediapipe import MediaPipeConfig, MediaPipeEstimator
+
+            def progress(fraction: float, message: str) -> None:
+                ctx.check_cancelled()
+                ctx.progress(0.9 * fraction, message)
+
+            try:
+                hand, report = process_demo(rig, paths, MediaPipeEstimator(MediaPipeConfig()), progress=progress)
+                ctx.progress(0.95, "retargeting")
+
+                def extras(folder: Path) -> None:
+                    (folder / "videos").mkdir()
+                    for view, path in paths.items():
+                        path.rename(folder / "videos" / path.name)
+                    write_json(folder / "rig.json", rig.to_dict())
+                    write_json(folder / "process_report.json", report.to_dict(hand))
+
+                info = self._create_demo(hand, lambda path: save_npz(hand, path), "input.npz", source="videos",
+                                         task=task_obj.name, prompt=prompt or task_obj.prompt,
+                                         name=f"{task_obj.name} (videos, {len(paths)} views)",
+                                         tool_offset=(0.0, 0.0, 0.0), layout=None, extras=extras,
+                                         meta_extra={"rig_id": rig_id})
+                return {"demo_id": info.id, "views": sorted(paths), "notes": list(report.notes)}
+            finally:
+                shutil.rmtree(scratch, ignore_errors=True)
+
+        def skipped() -> None:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+        return self.jobs.submit("process-demo", job, job_id=job_id, on_skip=skipped,
+                                message=f"queued: {len(videos)} videos of {task_obj.name}")
 
     def create_simulated_demo(self, task: str, seed: int) -> JobInfo:
         """A synthetic human demo of `task` (the `human` seed stream, `seed`), as a job
@@ -317,7 +370,14 @@ class StudioService:
     def demo_data(self, demo_id: str) -> DemoData:
         info = self.get_demo(demo_id)
         d = self._derive(demo_id, info.edits)
-        return DemoData(info=info, hand=d.hand, robot_demo=d.robot_demo, task=d.meta["task"], layout=d.meta["layout"])
+        rig = None
+        rig_file = self.storage.folder("demos", demo_id) / "rig.json"
+        if rig_file.is_file():
+            from demodiffusion_core.capture.rig import load_rig
+
+            rig = load_rig(rig_file)
+        return DemoData(info=info, hand=d.hand, robot_demo=d.robot_demo, task=d.meta["task"], layout=d.meta["layout"],
+                        rig=rig)
 
     def preview(self, demo_id: str, method: str = "demodiffusion", noise_level: float = 0.3, seed: int = 0) -> Preview:
         """Retargeted vs refined TCP paths of the demo in its scene (see core `preview`).
@@ -346,7 +406,8 @@ class StudioService:
             raise PayloadTooLargeError(f"{what}: {size} bytes, expected at most {self.config.max_upload_bytes} bytes")
 
     def _create_demo(self, hand: HandTrajectory, write_input, input_name: str, *, source: str, task: str,  # noqa: ANN001
-                     prompt: str, name: str, tool_offset: tuple[float, float, float], layout: dict | None) -> DemoInfo:
+                     prompt: str, name: str, tool_offset: tuple[float, float, float], layout: dict | None,
+                     extras=None, meta_extra: dict | None = None) -> DemoInfo:  # noqa: ANN001
         """Retarget (which validates), then store folder + index row; nothing on failure."""
         from demodiffusion_core.sim.task import layout_to_dict
         from demodiffusion_core.sim.tasks import make_task
@@ -357,7 +418,7 @@ class StudioService:
         created = now_iso()
         meta = {"id": demo_id, "name": str(name)[:200], "task": task, "prompt": str(prompt)[:500], "source": source,
                 "created_at": created, "input": input_name, "rate_hz": hand.rate_hz, "input_frames": hand.num_frames,
-                "tool_offset": list(tool_offset), "layout": layout}
+                "tool_offset": list(tool_offset), "layout": layout} | (meta_extra or {})
         edits = DemoEdits()
         robot_demo = retarget_to_robot(apply_edits(hand, edits), self._retarget_params(meta, edits), self._solver())
         derived = _Derived(meta, edits, hand, robot_demo)
@@ -369,10 +430,10 @@ class StudioService:
                 write_json(incoming / "demo.json", meta)
                 write_json(incoming / "edits.json", [{"at": created, "edits": edits.model_dump()}])
                 robot_demo.save(incoming / "retargeted.npz")
+                if extras is not None:
+                    extras(incoming)
                 self.storage.commit_folder("demos", demo_id, incoming)
             except BaseException:
-                import shutil
-
                 shutil.rmtree(incoming, ignore_errors=True)
                 raise
             self.storage.put("demos", demo_id, info.model_dump(), created_at=created)
@@ -611,16 +672,7 @@ class StudioService:
         from demodiffusion_core.capture.rig import load_rig
 
         self._check_size(len(data), "rig")
-        rig = load_rig(data)
-        rig_id = self.storage.new_id("rigs")
-        info = RigInfo(id=rig_id, name=(name or "rig")[:200], cameras=list(rig.names), created_at=now_iso(),
-                       report=None, rig=rig.to_dict())
-        with self._write_lock:
-            incoming = self.storage.incoming("rigs", rig_id)
-            write_json(incoming / "rig.json", rig.to_dict())
-            self.storage.commit_folder("rigs", rig_id, incoming)
-            self.storage.put("rigs", rig_id, info.model_dump())
-        return info
+        return self._store_rig(load_rig(data), name or "rig", None)
 
     def get_rig(self, rig_id: str) -> RigInfo:
         return RigInfo.model_validate(self.storage.get("rigs", rig_id, "rig"))
@@ -628,11 +680,89 @@ class StudioService:
     def list_rigs(self) -> list[RigInfo]:
         return [RigInfo.model_validate(d) for d in self.storage.list("rigs")]
 
-    def calibrate_rig(self, images: dict[str, list[bytes]], board: dict, name: str | None = None) -> JobInfo:
-        """ChArUco calibration of a rig from images. Not in this build of the core."""
-        raise UnavailableError("rig calibration needs the ChArUco calibration pipeline, which this build of "
-                               "demodiffusion_core does not include; upload a calibrated rig JSON instead")
+    def calibrate_rig(self, images: dict[str, list[bytes]], board: dict, name: str | None = None, *,
+                      T_world_board: list | np.ndarray | None = None) -> JobInfo:
+        """ChArUco calibration of a rig (`capture.calibration.calibrate_rig`), as a job.
 
+        Args:
+            images: camera name -> one encoded image (PNG/JPEG) per view; view i of
+                every camera shows the board at the same instant; an empty bytes
+                object where a camera has no image of that view.
+            board: `CharucoBoardSpec` fields (squares, square_size, marker_size,
+                dictionary, legacy_pattern).
+            name: the rig's name.
+            T_world_board: (4, 4) the board's pose in the robot base frame in the first
+                view, metres (None: the world is that board's frame).
+
+        The job's result is `{"rig_id": ..., "rms_px": ...}`; the report is stored with the rig.
+        """
+        import cv2
+
+        from demodiffusion_core.capture.charuco import CharucoBoardSpec
+
+        if not isinstance(board, dict):
+            raise ValidationError(f"board: {type(board).__name__}, expected an object of CharucoBoardSpec fields")
+        try:
+            spec = CharucoBoardSpec(**{k: tuple(v) if k == "squares" else v for k, v in board.items()})
+        except TypeError as exc:
+            raise ValidationError(f"board: {exc}; expected squares, square_size, marker_size, dictionary, "
+                                  "legacy_pattern") from exc
+        T_wb = None
+        if T_world_board is not None:
+            from demodiffusion_core.checks import as_array
+
+            T_wb = as_array("T_world_board", T_world_board, (4, 4))
+        if len(images) < 1 or len({len(v) for v in images.values()}) != 1:
+            raise ValidationError(f"images: views per camera {({k: len(v) for k, v in images.items()})}, expected "
+                                  "the same number of views (>= 1) for every camera")
+        self._check_size(sum(len(b) for v in images.values() for b in v), "images")
+        views: dict[str, list[np.ndarray | None]] = {}
+        for cam, encoded in images.items():
+            views[cam] = []
+            for i, data in enumerate(encoded):
+                if not data:
+                    views[cam].append(None)
+                    continue
+                image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                if image is None:
+                    raise ValidationError(f"images: camera {cam!r} view {i} is not a decodable image (PNG/JPEG)")
+                views[cam].append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+
+        def job(ctx: JobContext) -> dict:
+            from demodiffusion_core.capture.calibration import calibrate_rig
+
+            def progress(fraction: float, message: str) -> None:
+                ctx.check_cancelled()
+                ctx.progress(0.95 * fraction, message)
+
+            rig, report = calibrate_rig(views, spec, T_world_board=T_wb, progress=progress)
+            info = self._store_rig(rig, name or "calibrated rig", report.to_dict())
+            return {"rig_id": info.id, "rms_px": report.rms_px, "warnings": list(report.warnings)}
+
+        return self.jobs.submit("calibrate", job, message=f"queued: calibrating {len(views)} cameras")
+
+    def _store_rig(self, rig, name: str, report: dict | None) -> RigInfo:  # noqa: ANN001 - a CameraRig
+        rig_id = self.storage.new_id("rigs")
+        info = RigInfo(id=rig_id, name=name[:200], cameras=list(rig.names), created_at=now_iso(), report=report,
+                       rig=rig.to_dict())
+        with self._write_lock:
+            incoming = self.storage.incoming("rigs", rig_id)
+            try:
+                write_json(incoming / "rig.json", rig.to_dict())
+                if report is not None:
+                    write_json(incoming / "report.json", report)
+                self.storage.commit_folder("rigs", rig_id, incoming)
+            except BaseException:
+                shutil.rmtree(incoming, ignore_errors=True)
+                raise
+            self.storage.put("rigs", rig_id, info.model_dump())
+        return info
+
+    def _load_rig(self, rig_id: str):  # noqa: ANN202 - a CameraRig
+        from demodiffusion_core.capture.rig import load_rig
+
+        self.get_rig(rig_id)
+        return load_rig(self.storage.folder("rigs", rig_id) / "rig.json")
 
 def _with_policy_path(config: ServiceConfig, path: Path) -> ServiceConfig:
     import dataclasses

@@ -10,6 +10,7 @@ Layout under `data_dir` (default `recordings/`):
     rollouts/<id>/rollout.mcap    the execution log (streamed while the rollout runs)
     rollouts/<id>/result.json     the outcome (success, steps, timing)
     rigs/<id>/rig.json            a camera rig
+    uploads/<job id>/             scratch space of a running job (videos being processed)
 
 Guarantees:
 - every file is written atomically (temp file + rename, `demodiffusion_core.atomic`);
@@ -90,6 +91,7 @@ class Storage:
                 shutil.rmtree(leftover, ignore_errors=True)
             for leftover in folder.glob(".deleted-*"):
                 shutil.rmtree(leftover, ignore_errors=True)
+        shutil.rmtree(self.data_dir / "uploads", ignore_errors=True)  # scratch of jobs that died with a process
         db = sqlite3.connect(self.data_dir / "index.sqlite", check_same_thread=False, isolation_level=None)
         db.execute("PRAGMA journal_mode=WAL")
         db.execute("PRAGMA synchronous=NORMAL")
@@ -131,6 +133,13 @@ class Storage:
         """A hidden folder to assemble a new item in; `commit_folder` moves it into place."""
         check_id(item_id)
         path = self._inside(self.data_dir / _KIND_DIRS[table] / f".incoming-{item_id}")
+        path.mkdir(parents=True)
+        return path
+
+    def scratch(self, job_id: str) -> Path:
+        """A fresh scratch folder for a job (removed by the job, or at the next open)."""
+        check_id(job_id, "job id")
+        path = self._inside(self.data_dir / "uploads" / job_id)
         path.mkdir(parents=True)
         return path
 

@@ -136,3 +136,83 @@ def test_first_start_seeds_the_examples_in_the_background(make_service) -> None:
     service.close()
     again = make_service(seed_examples=True, data_dir=data_dir)
     assert [j.kind for j in again.list_jobs()] == ["seed-examples"] and len(again.list_demos()) == len(demos)
+
+
+def test_rig_calibration_job_from_rendered_board_views(client, service) -> None:
+    """Two cameras see a ChArUco board in 10 poses (ground-truth renders); the
+    calibration job stores a rig whose camera poses match the truth."""
+    import json
+
+    import cv2
+
+    from demodiffusion_core.capture.charuco import BoardViewRenderer
+    from tests.capture.test_calibration import RIG_BOARD, SIZE, board_world_poses, rig_truth
+
+    truth = rig_truth()[:2]
+    boards = board_world_poses(RIG_BOARD, 10, seed=11)
+    files = []
+    for cam in truth:
+        renderer = BoardViewRenderer(RIG_BOARD, cam.K, cam.dist, SIZE, supersample=2)
+        for j, T in enumerate(boards):
+            ok, png = cv2.imencode(".png", cv2.cvtColor(renderer.render(cam.T_cam_world @ T), cv2.COLOR_RGB2BGR))
+            files.append(("images", (f"{cam.name}__v{j:02d}.png", png.tobytes())))
+    board = {"squares": list(RIG_BOARD.squares), "square_size": RIG_BOARD.square_size,
+             "marker_size": RIG_BOARD.marker_size, "dictionary": RIG_BOARD.dictionary}
+    r = client.post("/api/rigs/calibrate", files=files,
+                    data={"board": json.dumps(board), "name": "two cams", "T_world_board": json.dumps(boards[0].tolist())})
+    assert r.status_code == 202, r.text
+    job = poll(client, r.json()["id"], timeout=120)[-1]
+    assert job["state"] == "succeeded", job
+    rig = client.get(f"/api/rigs/{job['result']['rig_id']}").json()
+    assert rig["cameras"] == ["cam0", "cam1"] and rig["name"] == "two cams" and rig["report"]["rms_px"] < 1.0
+    for cam, got in zip(truth, rig["rig"]["cameras"]):
+        T = np.asarray(got["T_world_cam"])
+        assert np.linalg.norm(T[:3, 3] - cam.T_world_cam[:3, 3]) < 0.02
+        angle = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3].T @ cam.T_world_cam[:3, :3]) - 1) / 2, -1, 1)))
+        assert angle < 1.0
+    bad = client.post("/api/rigs/calibrate", files=files[:1], data={"board": "{\"squares\": 3}"})
+    assert bad.status_code == 422 and "board" in bad.json()["detail"]
+
+
+def test_demo_from_two_videos_with_mediapipe(client, service, tmp_path) -> None:
+    """MediaPipe end to end through the service: two parallel downward cameras 0.8 m
+    apart (f = 600 px) film a drawn hand at a disparity of 160 px, so the hand lies
+    f B / d = 3.0 m below them, at z = 0.3 m in the robot frame."""
+    import json
+
+    import cv2
+
+    from bench.mediapipe import drawn_hand
+    from demodiffusion_core.capture.rig import Camera, CameraRig
+
+    f, baseline, disparity, height = 600.0, 0.8, 160.0, 3.3
+    cams = []
+    for name, x in (("c0", -baseline / 2), ("c1", baseline / 2)):
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down
+        T[:3, 3] = [0.5 + x, 0.0, height]
+        cams.append(Camera(name, 640, 480, [[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]], np.zeros(5), T))
+    rig = client.post("/api/rigs", files={"file": ("rig.json", json.dumps(CameraRig(tuple(cams)).to_dict()).encode())})
+    assert rig.status_code == 201, rig.text
+    videos = []
+    for name, shift in (("c0", disparity / 2), ("c1", -disparity / 2)):
+        path = tmp_path / f"{name}.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (640, 480))
+        for i in range(8):
+            image, _ = drawn_hand(scale=0.7, center=(320 + shift + 3 * i, 300))
+            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        writer.release()
+        videos.append(("videos", (f"{name}.avi", path.read_bytes())))
+    r = client.post("/api/demos/from-videos", files=videos, data={"rig_id": rig.json()["id"], "task": "close_laptop"})
+    assert r.status_code == 202, r.text
+    job = poll(client, r.json()["id"], timeout=120)[-1]
+    assert job["state"] == "succeeded", job
+    demo = client.get(f"/api/demos/{job['result']['demo_id']}").json()
+    assert demo["source"] == "videos" and demo["frames"] == 8
+    data = service.demo_data(demo["id"])
+    assert data.rig is not None and data.rig.names == ("c0", "c1")
+    z = data.hand.keypoints[..., 2][data.hand.valid]
+    assert np.median(z) == pytest.approx(height - f * baseline / disparity, abs=0.1)
+    folder = service.storage.folder("demos", demo["id"])
+    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["c0.video", "c1.video"]
+    assert not (service.storage.data_dir / "uploads" / r.json()["id"]).exists()
