@@ -44,8 +44,8 @@ class StudioViewer:
         server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(225, 70, 40))
         server.gui.main_panel.dock_right()
         server.gui.set_panel_label("DemoDiffusion Studio")
-        server.initial_camera.position = (1.6, -1.3, 1.1)
-        server.initial_camera.look_at = (0.45, 0.0, 0.15)
+        server.initial_camera.position = (2.0, -0.45, 1.2)  # in front of the robot, between the capture cameras
+        server.initial_camera.look_at = (0.4, 0.0, 0.1)
         self.scene = StudioScene(server)
         self.ctx = StudioContext(service=service, server=server, scene=self.scene, api_url=api_url)
         gui = server.gui
@@ -97,6 +97,8 @@ class StudioViewer:
         self.ctx.closed.set()
         self.refine.close()
         self.server.stop()
+
+    stop = close  # the name `demodiffusion studio` calls on shutdown
 
     # ------------------------------------------------------------------ start-up
 

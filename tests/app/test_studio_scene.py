@@ -59,16 +59,15 @@ def test_opens_the_real_demo_in_its_scene(studio, real_demo_path) -> None:
     assert scene.task_primitives >= 3
     # the capture rig: the simulation's four cameras, at their poses
     assert [c.name for c in scene.shown_rig.cameras] == list(CAPTURE_CAMERAS)
-    assert viewer.timeline.time.max == pytest.approx(reference.timestamps[-1], abs=1e-6)
+    assert viewer.timeline.time.max == reference.num_frames - 1
 
 
 def test_robot_follows_the_timeline(studio) -> None:
     viewer, _, _ = studio
     track = viewer.scene.track
     fk = PandaModel()
-    for t in (0.0, 5.0, 12.0):
-        viewer.timeline.time.value = t
-        i = track.frame_at(t)
+    for i in (0, 75, 180):
+        viewer.timeline.time.value = i
         # viser's URDF (yourdfpy) pose of the TCP frame vs pinocchio's FK of the same joints
         urdf = viewer.scene.robot._urdf
         np.testing.assert_allclose(urdf.get_transform("panda_hand_tcp", "panda_link0"), fk.fk(track.q[i]), atol=1e-6)
@@ -144,7 +143,7 @@ def test_replay_of_a_rollout_follows_its_log(studio) -> None:
     np.testing.assert_allclose(viewer.scene.refined_points[:, 0], np.array([j["tcp_position"] for j in joints])[:-1],
                                atol=1e-5)
     assert viewer.timeline.source.content.startswith(f"**rollout {rollout_id}**")
-    viewer.timeline.time.value = track.duration
+    viewer.timeline.time.value = track.num_frames - 1
     np.testing.assert_allclose(viewer.scene._tcp.position, track.tcp[-1], atol=1e-9)
 
 
@@ -168,3 +167,19 @@ def test_latest_wins_runs_each_request_or_drops_it() -> None:
         worker.close()
     assert errors == ["bad request"]  # the worker survived the error
     assert seen[-1] == 19 and len(seen) < 20 and seen == sorted(seen)
+
+
+def test_play_advances_the_timeline_and_pauses(studio) -> None:
+    viewer, _, demo_id = studio
+    viewer.pick_demo(demo_id)
+    timeline = viewer.timeline
+    timeline.speed.value = "4x"
+    timeline._toggle(None)
+    deadline = time.monotonic() + 10
+    while timeline.time.value < 10 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    timeline._toggle(None)  # pause
+    stopped = timeline.time.value
+    time.sleep(0.3)
+    assert 10 <= stopped == timeline.time.value < viewer.scene.track.num_frames - 1
+    np.testing.assert_allclose(viewer.scene._tcp.position, viewer.scene.track.tcp[stopped], atol=1e-9)

@@ -1,5 +1,5 @@
-"""Timeline panel: a time slider over the current track (a demo or a replayed
-rollout), play / pause, and the playback speed.
+"""Timeline panel: a frame slider over the current track (a demo or a replayed
+rollout), play / pause, and the playback speed (real time at 1x).
 
 Playback runs on one daemon thread per viewer that moves the slider; moving the
 slider (by hand or by playback) poses the scene at that time.
@@ -23,9 +23,13 @@ class TimelinePanel:
     def __init__(self, ctx: StudioContext, gui: viser.GuiApi) -> None:
         self.ctx = ctx
         self._playing = threading.Event()
+        self._step_lock = threading.RLock()  # a pause never lets one more playback step through
+        self._clock = 0.0  # playback time, seconds since the track's start
+        self._clock_frame = -1
         with gui.add_folder("Timeline"):
             self.source = gui.add_markdown("Nothing loaded.")
-            self.time = gui.add_slider("Time (s)", min=0.0, max=1.0, step=1 / 15, initial_value=0.0, disabled=True)
+            self.time = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self.clock = gui.add_markdown("")
             self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, disabled=True)
             self.speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
         self.time.on_update(ctx.guard("Move in time", self._moved))
@@ -41,11 +45,10 @@ class TimelinePanel:
             self.source.content = "Nothing loaded."
             self.time.disabled = self.play.disabled = True
             return
-        step = float(track.timestamps[1] - track.timestamps[0]) if track.num_frames > 1 else 1.0
         self.source.content = f"**{track.label}** · {track.num_frames} frames · {track.duration:.1f} s"
-        self.time.step = step
-        self.time.max = max(track.duration, step)
-        self.time.value = 0.0
+        self.time.max = max(track.num_frames - 1, 1)
+        self.time.value = 0
+        self._moved(None)
         self.time.disabled = self.play.disabled = False
 
     @property
@@ -53,13 +56,15 @@ class TimelinePanel:
         return float(self.speed.value.rstrip("x"))
 
     def pause(self) -> None:
-        self._playing.clear()
+        with self._step_lock:
+            self._playing.clear()
         self.play.label, self.play.icon = "Play", viser.Icon.PLAYER_PLAY
 
-    def _moved(self, event: viser.GuiEvent) -> None:
+    def _moved(self, event: viser.GuiEvent | None) -> None:
         track = self.ctx.scene.track
         if track is not None:
-            self.ctx.scene.set_frame(track.frame_at(float(self.time.value)))
+            i = self.ctx.scene.set_frame(int(self.time.value))
+            self.clock.content = f"t = {track.timestamps[i] - track.timestamps[0]:.2f} s of {track.duration:.1f} s"
 
     def _toggle(self, event: viser.GuiEvent) -> None:
         if self._playing.is_set():
@@ -68,8 +73,8 @@ class TimelinePanel:
         track = self.ctx.scene.track
         if track is None:
             return
-        if self.time.value >= track.duration:
-            self.time.value = 0.0
+        if self.time.value >= track.num_frames - 1:
+            self.time.value = 0
         self._playing.set()
         self.play.label, self.play.icon = "Pause", viser.Icon.PLAYER_PAUSE
 
@@ -85,12 +90,20 @@ class TimelinePanel:
             if track is None:
                 self.pause()
                 continue
-            t = min(float(self.time.value) + (now - last) * self.speed_factor, track.duration)
+            i = min(int(self.time.value), track.num_frames - 1)
+            if self._clock_frame != i:  # the user moved the slider: play on from there
+                self._clock = float(track.timestamps[i] - track.timestamps[0])
+            self._clock += (now - last) * self.speed_factor
             last = now
-            try:
-                self.time.value = t
-            except Exception as exc:
-                self.pause()
-                self.ctx.report(None, "Playback", exc)
-            if t >= track.duration:
-                self.pause()
+            frame = track.frame_at(self._clock)
+            self._clock_frame = frame
+            with self._step_lock:
+                if not self._playing.is_set():
+                    continue
+                try:
+                    self.time.value = frame
+                except Exception as exc:
+                    self.pause()
+                    self.ctx.report(None, "Playback", exc)
+                if frame >= track.num_frames - 1:
+                    self.pause()

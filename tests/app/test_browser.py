@@ -1,0 +1,213 @@
+"""The studio in a real browser: Debian's headless Chromium driven by Selenium.
+
+The test starts everything itself: a StudioService on a temp folder (tiny policy,
+the authors' closelaptop demo plus a short excerpt of it), the viser viewer on a free
+port, and Chromium with a fresh profile. It picks the real demo in the Demo dropdown,
+moves the s*/S slider, clicks Execute, and checks each effect on the server side (the
+scene's refined path, the rollout record) and in the page (the rollout in the history).
+Screenshots of every step go to tests/artifacts/browser/ (git-ignored).
+
+Run as a script to make the README's screenshot with the bundled policy:
+    .venv/bin/python -m tests.app.test_browser docs/studio.png
+"""
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "browser"
+#: The flags known to work here (DESIGN.md section 7).
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--enable-unsafe-swiftshader")
+#: Small enough that software WebGL leaves the page's main thread time for the driver.
+WINDOW = "--window-size=1200,800"
+#: Clicks the listbox option whose text is arguments[0]; returns whether it found one.
+CLICK_OPTION_JS = """
+const option = [...document.querySelectorAll('[role=option]')].find(o => o.textContent.trim() === arguments[0]);
+if (option) { option.click(); return true; }
+return false;
+"""
+
+pytestmark = pytest.mark.slow
+
+
+def start_chromium(profile: Path, window: str = WINDOW):
+    """A Selenium-driven headless Chromium with a fresh profile folder.
+
+    With software WebGL (SwiftShader) every driver command waits for the page's
+    busy main thread (seconds each on a loaded 2-core machine), so the helpers
+    below use as few commands as they can."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for flag in CHROMIUM_FLAGS:
+        options.add_argument(flag)
+    options.add_argument(window)
+    options.add_argument(f"--user-data-dir={profile}")
+    return webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
+
+
+def wait_for(condition, timeout: float, what: str, poll: float = 0.1):
+    """Poll `condition()` until it returns a truthy value; fail naming `what`."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def element(driver, handle):
+    """The DOM element of a viser GUI handle (viser gives it the handle's uuid as id)."""
+    from selenium.webdriver.common.by import By
+
+    return driver.find_element(By.ID, handle._impl.uuid)
+
+
+def choose(driver, dropdown, label: str) -> None:
+    """Open a viser dropdown in the page and click the option `label`."""
+    element(driver, dropdown).click()
+    wait_for(lambda: driver.execute_script(CLICK_OPTION_JS, label), 60, f"option {label!r}", poll=0.5)
+
+
+def click_slider_at(driver, slider, fraction: float) -> None:
+    """Click a viser slider's track at `fraction` of its width (as a user would)."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    track = element(driver, slider)
+    width = track.size["width"]
+    ActionChains(driver).move_to_element_with_offset(track, int((fraction - 0.5) * width), 0).click().perform()
+
+
+def open_studio(driver, viewer) -> None:
+    from selenium.webdriver.common.by import By
+
+    driver.get(viewer.url)
+    wait_for(lambda: viewer.server.get_clients(), 30, "the page to connect to viser")
+    wait_for(lambda: driver.find_elements(By.ID, viewer.execute.button._impl.uuid), 30, "the Execute button")
+
+
+@pytest.fixture(scope="module")
+def browser_studio(tmp_path_factory, real_demo_path):
+    if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
+        pytest.skip(f"needs Debian's chromium and chromium-driver ({CHROMIUM}, {CHROMEDRIVER}); "
+                    "apt-get install chromium chromium-driver")
+    from app.studio import launch_viewer
+    from tests.app.studio_support import studio_service
+
+    root = tmp_path_factory.mktemp("browser")
+    service, real_id = studio_service(root, real_demo_path)
+    excerpt = np.load(real_demo_path)[:60]
+    buf = root / "excerpt.npy"
+    np.save(buf, excerpt)
+    short = service.import_demo(buf.read_bytes(), "excerpt.npy", "close_laptop", name="closelaptop excerpt")
+    viewer = launch_viewer(service, port=0)
+    wait_for(lambda: viewer.ctx.selection.demo_id, 60, "the viewer to open a demo")
+    viewer.pick_demo(short.id)  # the browser then picks the real one
+    assert viewer.wait_idle(60)
+    driver = start_chromium(root / "chromium-profile")
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    yield driver, viewer, service, real_id
+    driver.quit()
+    viewer.close()
+    service.close()
+
+
+def test_pick_scrub_execute_in_the_browser(browser_studio) -> None:
+    driver, viewer, service, real_id = browser_studio
+    shots = []
+
+    start = time.monotonic()
+
+    def shot(name: str, show=None) -> None:
+        if show is not None:  # scroll the panel to the GUI element the step is about
+            driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", element(driver, show))
+        path = ARTIFACTS / f"{len(shots) + 1:02d}-{name}.png"
+        driver.save_screenshot(str(path))
+        shots.append(path)
+        print(f"{time.monotonic() - start:6.1f} s  {path}")
+
+    open_studio(driver, viewer)
+    shot("opened")
+
+    # pick the real closelaptop demo in the Demo dropdown
+    label = viewer.demo.picker.label_of(real_id)
+    choose(driver, viewer.demo.picker.handle, label)
+    wait_for(lambda: viewer.ctx.selection.demo_id == real_id and viewer.scene.track.num_frames == 282, 30,
+             "the real demo (282 frames) to be drawn")
+    assert viewer.wait_idle(60)
+    shot("real-demo")
+    before = viewer.scene.refined_points.copy()
+    redraws = viewer.scene.redraws
+
+    # move the s*/S slider: click its track at 80%
+    click_slider_at(driver, viewer.refine.noise, 0.8)
+    wait_for(lambda: abs(viewer.refine.noise.value - 0.8) < 0.05, 10, "the slider value to reach the server")
+    wait_for(lambda: viewer.scene.redraws > redraws, 30, "the refined path to be redrawn")
+    assert viewer.wait_idle(60)
+    after = viewer.scene.refined_points
+    assert after.shape == before.shape and np.abs(after - before).max() > 1e-3, "the refined path did not change"
+    k = viewer.refine.noise_level
+    expected = service.preview(real_id, method="demodiffusion", noise_level=k, seed=0)
+    np.testing.assert_allclose(after[:, 0], np.asarray(expected.refined_tcp)[:-1], atol=1e-6)
+    shot("slider-moved", viewer.refine.noise)
+
+    # click Execute; the rollout runs, finishes and appears in the history
+    known = {r.id for r in service.list_rollouts()}
+    element(driver, viewer.execute.button).click()
+    new = wait_for(lambda: [r for r in service.list_rollouts() if r.id not in known], 20, "a rollout to start")[0]
+    wait_for(lambda: viewer.execute.camera.visible, 60, "the policy camera view")
+    shot("rollout-running", viewer.execute.button)
+    done = wait_for(lambda: (r := service.get_rollout(new.id)).state in ("succeeded", "failed") and r, 240,
+                    "the rollout to finish")
+    assert done.state == "succeeded" and done.steps == 281
+    wait_for(lambda: viewer.execute.result.content.startswith(("**success**", "**failure**")), 30, "the result")
+    history = element(driver, viewer.rollouts.picker.handle)
+    wait_for(lambda: new.id[-4:] in (history.get_attribute("value") or ""), 30, "the rollout in the history")
+    shot("rollout-done", viewer.rollouts.picker.handle)
+    assert not viewer.errors, viewer.errors
+
+
+def make_readme_screenshot(out: Path) -> None:
+    """The studio mid-rollout with the bundled policy, saved to `out`."""
+    from app.studio import launch_viewer
+    from server.service import ServiceConfig, StudioService
+
+    root = Path(tempfile.mkdtemp(prefix="studio-shot-"))
+    service = StudioService(ServiceConfig(data_dir=root / "recordings"))
+    service.start()
+    viewer = launch_viewer(service, port=0)
+    driver = start_chromium(root / "profile", "--window-size=1600,900")
+    try:
+        wait_for(lambda: viewer.ctx.selection.demo_id, 300, "the example demos")
+        viewer.set_noise_level(0.4)
+        assert viewer.wait_idle(120)
+        open_studio(driver, viewer)
+        time.sleep(2.0)
+        element(driver, viewer.execute.button).click()
+        wait_for(lambda: viewer.execute.progress.value > 45, 600, "the rollout to be half done", poll=0.05)
+        time.sleep(0.5)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        driver.save_screenshot(str(out))
+        print(f"wrote {out}")
+    finally:
+        driver.quit()
+        viewer.close()
+        service.close()
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    make_readme_screenshot(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/studio.png"))
