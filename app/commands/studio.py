@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     service.start()
     viewer = None
     try:
+        host = f"[{args.host}]" if ":" in args.host else args.host
         if not args.headless:
             try:
                 from app.studio.viewer import launch_viewer
@@ -79,21 +80,23 @@ def run(args: argparse.Namespace) -> int:
                 print(f"demodiffusion studio: error: the viser UI is not available ({exc}); "
                       "run with --headless for the API alone", file=sys.stderr)
                 return 2
-            viewer = launch_viewer(service, host=args.host, port=args.viser_port)
+            viewer = launch_viewer(service, host=args.host, port=args.viser_port, api_url=f"http://{host}:{args.port}")
         app = create_app(service, token=token)
-        host = f"[{args.host}]" if ":" in args.host else args.host
         query = f"?token={token}" if token else ""
         print(f"DemoDiffusion Studio API: http://{host}:{args.port}/{query}  (docs: http://{host}:{args.port}/docs{query})",
               flush=True)
-        if not args.headless:
+        if viewer is not None:
             print(f"viser UI: http://{host}:{args.viser_port}/", flush=True)
         if generated:
             print(f"API token (generated; send 'Authorization: Bearer <token>' or ?token=): {token}", flush=True)
         print(f"data folder: {service.storage.data_dir}", flush=True)
-        uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning")).run()
+        try:
+            uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning")).run()
+        except KeyboardInterrupt:  # uvicorn shut down gracefully, then re-raises Ctrl-C
+            pass
+        print("stopping: cancelling jobs, closing the index", file=sys.stderr, flush=True)
     finally:
-        stop = getattr(viewer, "stop", None)
-        if callable(stop):
-            stop()
+        if viewer is not None:
+            viewer.close()
         service.close()
     return 0
