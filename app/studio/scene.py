@@ -251,6 +251,14 @@ class StudioScene:
                 self._draw_hand(None if track.hand is None else track.hand[i])
             return i
 
+    def show_live(self, q: np.ndarray, finger_m: float, executed_tcp: np.ndarray, executed_closing: np.ndarray) -> None:
+        """A running rollout: the robot at joints `q` (7,) with fingers at `finger_m`
+        metres, and the TCP path executed so far (N, 3) drawn as the refined path."""
+        with self._lock, self._server.atomic():
+            self.robot.update_cfg(np.append(np.asarray(q, dtype=np.float64), finger_m))
+            self._tcp.position = tuple(np.asarray(executed_tcp)[-1])
+            self._draw_refined(executed_tcp, executed_closing)
+
     def _draw_hand(self, keypoints: np.ndarray | None) -> None:
         if keypoints is None or not np.isfinite(keypoints).any():
             self._hand_points.visible = self._hand_bones.visible = False

@@ -30,6 +30,8 @@ CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
                   "--enable-unsafe-swiftshader")
 #: Small enough that software WebGL leaves the page's main thread time for the driver.
 WINDOW = "--window-size=1200,800"
+#: Closes every notification (the "software WebGL" one, for the README's screenshot).
+DISMISS_NOTIFICATIONS_JS = "document.querySelectorAll('[class*=\"Notification-closeButton\"]').forEach(b => b.click());"
 #: Clicks the listbox option whose text is arguments[0]; returns whether it found one.
 CLICK_OPTION_JS = """
 const option = [...document.querySelectorAll('[role=option]')].find(o => o.textContent.trim() === arguments[0]);
@@ -194,11 +196,14 @@ def make_readme_screenshot(out: Path) -> None:
         wait_for(lambda: viewer.ctx.selection.demo_id, 300, "the example demos")
         viewer.set_noise_level(0.4)
         assert viewer.wait_idle(120)
+        viewer.server.initial_camera.position = (1.3, -0.6, 0.8)
+        viewer.server.initial_camera.look_at = (0.45, 0.0, 0.12)
         open_studio(driver, viewer)
-        time.sleep(2.0)
         element(driver, viewer.execute.button).click()
-        wait_for(lambda: viewer.execute.progress.value > 45, 600, "the rollout to be half done", poll=0.05)
-        time.sleep(0.5)
+        wait_for(lambda: viewer.execute.progress.value > 50, 600, "the rollout to be half done", poll=0.05)
+        driver.execute_script(DISMISS_NOTIFICATIONS_JS)
+        driver.execute_script("arguments[0].scrollIntoView({block: 'start'})", element(driver, viewer.execute.button))
+        time.sleep(1.5)
         out.parent.mkdir(parents=True, exist_ok=True)
         driver.save_screenshot(str(out))
         print(f"wrote {out}")
@@ -211,3 +216,40 @@ def make_readme_screenshot(out: Path) -> None:
 
 if __name__ == "__main__":
     make_readme_screenshot(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/studio.png"))
+
+
+def test_landing_page_links_the_studio_and_shows_status(browser_studio) -> None:
+    import socket
+    import threading
+
+    import uvicorn
+    from selenium.webdriver.common.by import By
+
+    from server.api import create_app
+
+    driver, viewer, service, _ = browser_studio
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    api = uvicorn.Server(uvicorn.Config(create_app(service, token=None), host="127.0.0.1", port=port,
+                                        log_level="warning"))
+    thread = threading.Thread(target=api.run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: api.started, 30, "the API server")
+        driver.get(f"http://127.0.0.1:{port}/?viser={viewer.port}")
+        health = wait_for(lambda: (t := driver.find_element(By.ID, "health").text) != "loading…" and t, 30, "health")
+        assert health.startswith("ok · version") and "2 demos" in health, health
+        tasks = wait_for(lambda: (t := driver.find_element(By.ID, "tasks").text) != "loading…" and t, 30, "tasks")
+        assert all(task.name in tasks for task in service.tasks())
+        policies = driver.find_element(By.ID, "policies").text
+        assert "tiny" in policies, policies
+        links = {a.get_attribute("id"): a.get_attribute("href") for a in driver.find_elements(By.CSS_SELECTOR, "nav a")}
+        assert links["studio-link"] == f"http://127.0.0.1:{viewer.port}/"
+        assert links["docs-link"] == f"http://127.0.0.1:{port}/docs"
+        assert links["demos-link"] == f"http://127.0.0.1:{port}/api/demos"
+        assert links["rollouts-link"] == f"http://127.0.0.1:{port}/api/rollouts"
+        driver.save_screenshot(str(ARTIFACTS / "06-landing-page.png"))
+    finally:
+        api.should_exit = True
+        thread.join(10)

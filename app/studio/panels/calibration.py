@@ -129,6 +129,8 @@ class CalibrationPanel:
                 done = self.ctx.wait_job(job.id, lambda j: setattr(self.progress, "value", 100 * j.progress))
             finally:
                 self.progress.visible = False
+            if done is None:
+                return
             if done.state != "succeeded":
                 raise job_failed(done)
             self.ctx.emit("rigs")

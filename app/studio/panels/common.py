@@ -125,7 +125,8 @@ class StudioContext:
     # ------------------------------------------------------------------ events between panels
 
     def on(self, event: str, callback: Callable[..., None]) -> None:
-        """Subscribe to an event: "demo" (demo_data), "demos" (), "rollouts" (), "rigs" ()."""
+        """Subscribe to an event: "demo" (demo_data), "demos" (), "rollouts" (), "rigs" (),
+        "replay" (rollout_id)."""
         self._listeners.setdefault(event, []).append(callback)
 
     def emit(self, event: str, *args: Any) -> None:
@@ -140,7 +141,8 @@ class StudioContext:
 
     def wait_job(self, job_id: str, on_progress: Callable[[Any], None] | None = None,
                  poll_s: float = 0.25, timeout_s: float = 3600.0) -> Any:
-        """Poll a job until it is final; returns its last `JobInfo`."""
+        """Poll a job until it is final; returns its last `JobInfo`, or None when the
+        viewer closes first (callers then stop quietly)."""
         deadline = time.monotonic() + timeout_s
         while True:
             job = self.service.get_job(job_id)
@@ -149,7 +151,7 @@ class StudioContext:
             if job.state in FINAL_STATES:
                 return job
             if self.closed.is_set():
-                return job
+                return None
             if time.monotonic() > deadline:
                 raise TimeoutError(f"job {job_id} still {job.state} after {timeout_s:.0f} s")
             self.closed.wait(poll_s)

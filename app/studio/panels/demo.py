@@ -160,6 +160,8 @@ class DemoPanel:
             finally:
                 self.record.disabled = False
                 self.record_progress.visible = False
+            if done is None:
+                return
             if done.state != "succeeded":
                 raise job_failed(done)
             demo_id = done.result["demo_id"]
@@ -184,6 +186,8 @@ class DemoPanel:
 
         def wait() -> None:
             done = self.ctx.wait_job(job.id)
+            if done is None:
+                return
             if done.state != "succeeded":
                 raise job_failed(done)
             self.pick(done.result["demo_id"])

@@ -4,16 +4,24 @@ s*/S and seed; a progress bar while it runs, the policy camera's view, then the 
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import viser
 
 from app.studio.panels.common import StudioContext, job_failed
 from app.studio.panels.refine import RefinePanel
+from app.studio.track import FINGER_OPEN_M
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.logs.mcap_io import McapLogError
+from demodiffusion_core.logs.rollout_log import read_rollout_log
+from server.errors import NotFoundError
 from server.schemas import RolloutRequest
 
 #: How often the camera view and progress are refreshed while a rollout runs, seconds.
 POLL_S = 0.25
+#: How often the robot and the executed path are redrawn from the growing log, seconds.
+LIVE_S = 1.0
 
 
 def rollout_result(info) -> str:
@@ -37,6 +45,18 @@ class ExecutePanel:
             self.camera = gui.add_image(_blank(), label="Policy camera", visible=False)
         self.button.on_click(ctx.guard("Execute", self._execute))
 
+    def _show_live(self, rollout_id: str) -> None:
+        """The robot where the running rollout has it, and the path executed so far
+        (read from the log as it is written; a cut-off file reads fine)."""
+        try:
+            log = read_rollout_log(self.ctx.service.rollout_mcap_path(rollout_id))
+        except (NotFoundError, McapLogError):  # no log yet, or not a readable prefix yet
+            return
+        if len(log.q) == 0:
+            return
+        self.ctx.scene.show_live(log.q[-1], FINGER_OPEN_M * float(log.gripper_opening[-1]), log.tcp_positions,
+                                 1.0 - log.gripper_opening)
+
     def _execute(self, event: viser.GuiEvent) -> None:
         demo_id = self.ctx.selection.demo_id
         if demo_id is None:
@@ -55,24 +75,33 @@ class ExecutePanel:
         self.ctx.spawn("Rollout", lambda: self._follow(job.id, rollout_id, client), client)
 
     def _follow(self, job_id: str, rollout_id: str, client: viser.ClientHandle | None) -> None:
+        last_live = 0.0
+
         def show(job) -> None:
+            nonlocal last_live
             self.progress.value = 100.0 * job.progress
             self.result.content = f"rollout `{rollout_id}`: {job.state} · {job.message}"
             frame = self.ctx.service.rollout_frame(rollout_id)
             if frame is not None:
                 self.camera.image, self.camera.visible = frame, True
+            if job.state == "running" and time.monotonic() - last_live > LIVE_S:
+                last_live = time.monotonic()
+                self._show_live(rollout_id)
 
         try:
             job = self.ctx.wait_job(job_id, show, poll_s=POLL_S)
         finally:
             self.button.disabled = False
             self.progress.visible = False
+        if job is None:
+            return
         self.ctx.emit("rollouts")
         if job.state != "succeeded":
             self.result.content = f"rollout `{rollout_id}`: {job.state}"
             raise job_failed(job)
         info = self.ctx.service.get_rollout(rollout_id)
         self.result.content = rollout_result(info)
+        self.ctx.emit("replay", rollout_id)  # the Rollouts panel puts it on the timeline
         self.ctx.notify(client, "Rollout finished", "success" if info.success else "the task was not completed",
                         color="green" if info.success else "yellow")
 

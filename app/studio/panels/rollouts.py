@@ -52,6 +52,7 @@ class RolloutsPanel:
         self.replay.on_click(ctx.guard("Replay rollout", lambda event: self.replay_selected()))
         refresh.on_click(ctx.guard("Refresh rollouts", lambda event: self.refresh()))
         ctx.on("rollouts", self.refresh)
+        ctx.on("replay", self.replay_rollout)
 
     def refresh(self) -> None:
         rollouts = self.ctx.service.list_rollouts()
