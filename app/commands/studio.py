@@ -50,13 +50,14 @@ def resolve_token(host: str, token: str | None) -> tuple[str | None, bool]:
 
 
 def _set_torch_threads() -> None:
-    """1-2 torch threads unless the user chose (OMP_NUM_THREADS): the API, the jobs
-    and the UI share the CPU, and more threads spin against each other."""
+    """One torch thread unless the user chose (OMP_NUM_THREADS): the API, the jobs and
+    the UI share the CPU, and on 2 shared cores two threads spin against each other
+    (`demodiffusion bench api`: preview k = 0.2 p50 121 ms with 1 thread, 5.7 s with 2)."""
     if "OMP_NUM_THREADS" in os.environ:
         return
     import torch
 
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    torch.set_num_threads(1)
 
 
 def run(args: argparse.Namespace) -> int:
