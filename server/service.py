@@ -15,6 +15,7 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable, Hashable
 
 import numpy as np
 
@@ -29,7 +30,7 @@ from demodiffusion_core.preview import preview as run_preview
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.rollout import METHODS, ExecutorConfig
 from demodiffusion_core.types import HandTrajectory, RetargetParams
-from server.errors import NotFoundError, PayloadTooLargeError
+from server.errors import Cancelled, NotFoundError, PayloadTooLargeError
 from server.jobs import JobContext, JobRunner
 from server.schemas import (
     DemoData,
@@ -88,28 +89,28 @@ class _Derived:
 
 
 class _LRU:
-    """A small thread-safe least-recently-used map."""
+    """A small thread-safe least-recently-used map (keys are tuples starting with an id)."""
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self._items: OrderedDict = OrderedDict()
+        self._items: OrderedDict[Hashable, Any] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, key):  # noqa: ANN001, ANN201 - any hashable key and value
+    def get(self, key: Hashable) -> Any:
         with self._lock:
             if key in self._items:
                 self._items.move_to_end(key)
                 return self._items[key]
             return None
 
-    def put(self, key, value) -> None:  # noqa: ANN001
+    def put(self, key: Hashable, value: Any) -> None:
         with self._lock:
             self._items[key] = value
             self._items.move_to_end(key)
             while len(self._items) > self.size:
                 self._items.popitem(last=False)
 
-    def drop(self, predicate) -> None:  # noqa: ANN001
+    def drop(self, predicate: Callable[[Hashable], bool]) -> None:
         with self._lock:
             for key in [k for k in self._items if predicate(k)]:
                 del self._items[key]
@@ -420,8 +421,9 @@ class StudioService:
                 "created_at": created, "input": input_name, "rate_hz": hand.rate_hz, "input_frames": hand.num_frames,
                 "tool_offset": list(tool_offset), "layout": layout} | (meta_extra or {})
         edits = DemoEdits()
-        robot_demo = retarget_to_robot(apply_edits(hand, edits), self._retarget_params(meta, edits), self._solver())
-        derived = _Derived(meta, edits, hand, robot_demo)
+        edited = apply_edits(hand, edits)
+        robot_demo = retarget_to_robot(edited, self._retarget_params(meta, edits), self._solver())
+        derived = _Derived(meta, edits, edited, robot_demo)
         info = self._demo_info(derived, demo_id, created)
         with self._write_lock:
             incoming = self.storage.incoming("demos", demo_id)
@@ -472,8 +474,9 @@ class StudioService:
         raw = path.read_bytes()
         hand = load_npz(raw, label=path.name)[0] if meta["input"].endswith(".npz") else \
             load_release_npy(raw, rate_hz=meta["rate_hz"], label=path.name)[0]
-        robot_demo = retarget_to_robot(apply_edits(hand, edits), self._retarget_params(meta, edits), self._solver())
-        derived = _Derived(meta, edits, apply_edits(hand, edits), robot_demo)
+        edited = apply_edits(hand, edits)
+        robot_demo = retarget_to_robot(edited, self._retarget_params(meta, edits), self._solver())
+        derived = _Derived(meta, edits, edited, robot_demo)
         self._derived.put(key, derived)
         return derived
 
@@ -604,8 +607,6 @@ class StudioService:
                                   on_replan=logger.on_replan)
                 logger.finish(episode)
         except BaseException as exc:
-            from server.errors import Cancelled
-
             state = "cancelled" if isinstance(exc, Cancelled) else "failed"
             self.storage.update("rollouts", rollout_id, state=state, steps=max(steps - 1, 0),
                                 error=None if state == "cancelled" else f"{type(exc).__name__}: {exc}",
