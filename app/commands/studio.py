@@ -88,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
               flush=True)
         if viewer is not None:
             print(f"viser UI: http://{host}:{args.viser_port}/", flush=True)
+            if not is_loopback(args.host):
+                print("warning: the viser UI has no token check; anyone who can reach this port can use it "
+                      "(use --headless, or a loopback --host with an SSH tunnel)", file=sys.stderr, flush=True)
         if generated:
             print(f"API token (generated; send 'Authorization: Bearer <token>' or ?token=): {token}", flush=True)
         print(f"data folder: {service.storage.data_dir}", flush=True)
