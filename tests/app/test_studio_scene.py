@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -183,3 +184,21 @@ def test_play_advances_the_timeline_and_pauses(studio) -> None:
     time.sleep(0.3)
     assert 10 <= stopped == timeline.time.value < viewer.scene.track.num_frames - 1
     np.testing.assert_allclose(viewer.scene._tcp.position, viewer.scene.track.tcp[stopped], atol=1e-9)
+
+
+def test_edits_and_delete_from_the_panels(studio, real_demo_path) -> None:
+    viewer, service, demo_id = studio
+    other = service.import_demo(real_demo_path.read_bytes(), "copy.npy", "close_laptop", name="copy")
+    viewer.pick_demo(other.id)
+    refine = viewer.refine
+    refine.trim_start.value, refine.trim_end.value = 10, 20
+    refine.nudge.value = (0.0, 0.0, 0.02)
+    refine._apply_edits(SimpleNamespace(client=None))
+    assert viewer.scene.track.num_frames == 282 - 30
+    assert service.get_demo(other.id).edits.trim_start == 10
+    reference = retarget_to_robot(service.demo_data(other.id).hand).retargeted
+    np.testing.assert_allclose(viewer.scene.track.tcp, reference.tcp_poses[:, :3, 3], atol=1e-9)
+    viewer.demo._delete(SimpleNamespace(client=None))
+    assert other.id not in {d.id for d in service.list_demos()}
+    assert viewer.ctx.selection.demo_id == viewer.demo.picker.selected_id != other.id  # moved on to another demo
+    assert service.get_demo(demo_id).edits.trim_start == 0  # the other demo is untouched
