@@ -202,3 +202,32 @@ def test_edits_and_delete_from_the_panels(studio, real_demo_path) -> None:
     assert other.id not in {d.id for d in service.list_demos()}
     assert viewer.ctx.selection.demo_id == viewer.demo.picker.selected_id != other.id  # moved on to another demo
     assert service.get_demo(demo_id).edits.trim_start == 0  # the other demo is untouched
+
+
+def _zip(files: dict[str, bytes]) -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def test_upload_archives_are_read_or_rejected_clearly() -> None:
+    from app.studio.panels.calibration import board_images_from_zip
+    from app.studio.panels.demo import videos_from_zip
+    from demodiffusion_core.errors import ValidationError
+
+    assert videos_from_zip(_zip({"cam0.mp4": b"a", "sub/cam1.MP4": b"b", "notes.txt": b"x"})) == {"cam0": b"a", "cam1": b"b"}
+    with pytest.raises(ValidationError, match="not a .zip"):
+        videos_from_zip(b"not a zip")
+    with pytest.raises(ValidationError, match="no video files"):
+        videos_from_zip(_zip({"readme.txt": b"x"}))
+    with pytest.raises(ValidationError, match="appears twice"):
+        videos_from_zip(_zip({"a/cam0.mp4": b"a", "b/cam0.mp4": b"b"}))
+    images = board_images_from_zip(_zip({"cam1/02.png": b"2", "cam1/01.png": b"1", "cam0/a.jpg": b"a"}))
+    assert images == {"cam1": [b"1", b"2"], "cam0": [b"a"]}
+    with pytest.raises(ValidationError, match="not in a camera folder"):
+        board_images_from_zip(_zip({"loose.png": b"x"}))
