@@ -86,24 +86,28 @@ class TimelinePanel:
                 continue
             self.ctx.closed.wait(1 / 30)
             now = time.perf_counter()
-            track = self.ctx.scene.track
-            if track is None:
+            try:
+                self._advance(now - last)
+            except Exception as exc:  # playback stops; the error is shown, the thread lives on
                 self.pause()
-                continue
-            i = min(int(self.time.value), track.num_frames - 1)
-            if self._clock_frame != i:  # the user moved the slider: play on from there
-                self._clock = float(track.timestamps[i] - track.timestamps[0])
-            self._clock += (now - last) * self.speed_factor
+                self.ctx.report(None, "Playback", exc)
             last = now
-            frame = track.frame_at(self._clock)
-            self._clock_frame = frame
-            with self._step_lock:
-                if not self._playing.is_set():
-                    continue
-                try:
-                    self.time.value = frame
-                except Exception as exc:
-                    self.pause()
-                    self.ctx.report(None, "Playback", exc)
-                if frame >= track.num_frames - 1:
-                    self.pause()
+
+    def _advance(self, dt: float) -> None:
+        """One playback step: move the clock by dt x speed and the slider to its frame."""
+        track = self.ctx.scene.track
+        if track is None:
+            self.pause()
+            return
+        i = min(int(self.time.value), track.num_frames - 1)
+        if self._clock_frame != i:  # the user moved the slider: play on from there
+            self._clock = float(track.timestamps[i] - track.timestamps[0])
+        self._clock += dt * self.speed_factor
+        frame = track.frame_at(self._clock)
+        self._clock_frame = frame
+        with self._step_lock:
+            if not self._playing.is_set():
+                return
+            self.time.value = frame
+            if frame >= track.num_frames - 1:
+                self.pause()
