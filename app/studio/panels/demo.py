@@ -100,7 +100,8 @@ class DemoPanel:
                 gui.add_markdown("No cameras are connected: a synthetic human performs the task "
                                  "in front of the simulation's four capture cameras.")
                 self.record_task = gui.add_dropdown("Task", tasks, initial_value=tasks[0])
-                self.record_seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+                self.record_seed = gui.add_number("Seed", 1, min=0, max=2**31 - 1, step=1,
+                                                 hint="the example demos use seed 0")
                 self.record = gui.add_button("Record demo", icon=viser.Icon.VIDEO)
                 self.record_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             with gui.add_folder("Import", expand_by_default=False):
