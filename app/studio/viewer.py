@@ -10,6 +10,8 @@ module holds none. `viewer.stats` keeps the s*/S slider's redraw latency.
 """
 from __future__ import annotations
 
+import contextlib
+import sys
 from typing import Any
 
 import viser
@@ -96,7 +98,8 @@ class StudioViewer:
         """Stop playback, polling and the preview worker, then the viser server."""
         self.ctx.closed.set()
         self.refine.close()
-        self.server.stop()
+        with contextlib.redirect_stdout(sys.stderr):  # viser prints "Server stopped"
+            self.server.stop()
 
     stop = close  # the name `demodiffusion studio` calls on shutdown
 
@@ -135,7 +138,8 @@ def launch_viewer(service: Any, *, host: str = "127.0.0.1", port: int = 8080, ap
             MCAP download links; None shows the route instead.
         debounce_s: the s*/S preview's debounce window, seconds.
     """
-    server = viser.ViserServer(host=host, port=port, label="DemoDiffusion Studio", verbose=False)
+    with contextlib.redirect_stdout(sys.stderr):  # viser prints its banner whatever `verbose` says
+        server = viser.ViserServer(host=host, port=port, label="DemoDiffusion Studio", verbose=False)
     try:
         return StudioViewer(service, server, api_url=api_url, debounce_s=debounce_s)
     except BaseException:
