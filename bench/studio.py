@@ -12,7 +12,6 @@ Target: total p50 < 150 ms on this CPU.
 """
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import time
@@ -29,7 +28,7 @@ def run(repeats: int = 5) -> dict:
     from app.studio import launch_viewer
     from server.service import ServiceConfig, StudioService
 
-    threads = min(2, os.cpu_count() or 1)
+    threads = 1  # as `demodiffusion studio` runs it (two threads thrash on the shared 2 cores)
     torch.set_num_threads(threads)
     root = Path(tempfile.mkdtemp(prefix="bench-studio-"))
     demo = Path(__file__).resolve().parents[1] / "demodiffusion_core" / "data" / "closelaptop_righthand_3d_keypoints.npy"
