@@ -1,5 +1,5 @@
 # DemoDiffusion Studio: two commands on a fresh machine.
-#   make studio   install everything into .venv (first run only) and run the main job
+#   make studio   install everything into .venv (first run only) and start the studio
 #   make test     install everything into .venv (first run only) and run the test suite
 PYTHON ?= python3
 VENV   := .venv
@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.install-stamp
 DEMO   := demodiffusion_core/data/closelaptop_righthand_3d_keypoints.npy
 OUT    := recordings/closelaptop
 
-.PHONY: install studio test bench policy clean
+.PHONY: install studio demo test bench policy clean
 
 $(STAMP): pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,11 +23,15 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
-# The most complete main job that exists today: retarget the bundled real demo
-# (the authors' "close the laptop", 282 frames) to the Panda, with IK and a plot; then
-# kinematic retargeting, the bundled base policy and DemoDiffusion side by side on a
-# simulated "close the laptop" scene, with their TCP paths plotted.
+# The studio on its embedded defaults: the simulated robot, the bundled policy and the
+# example demos (the real closelaptop demo + one synthetic demo per task, made on first
+# start). Open http://127.0.0.1:8000/ (landing page) or http://127.0.0.1:8080/ (studio).
 studio: install
+	$(VENV)/bin/demodiffusion studio
+
+# The command-line tour of the same pipeline, without a browser: retarget the bundled real
+# demo (plot) and run kinematic / base policy / DemoDiffusion side by side in simulation.
+demo: install
 	@mkdir -p $(OUT)
 	$(VENV)/bin/demodiffusion retarget $(DEMO) --out $(OUT)/retargeted.npz --plot $(OUT)/retargeted.png
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 0 --plot $(OUT)/rollouts.png
@@ -40,6 +44,11 @@ bench: install
 	$(VENV)/bin/demodiffusion bench retarget
 	$(VENV)/bin/demodiffusion bench sim
 	$(VENV)/bin/demodiffusion bench policy
+	$(VENV)/bin/demodiffusion bench refine
+	$(VENV)/bin/demodiffusion bench triangulate
+	$(VENV)/bin/demodiffusion bench mediapipe
+	$(VENV)/bin/demodiffusion bench api
+	$(VENV)/bin/demodiffusion bench studio
 
 # Reproduce the bundled policy from scratch: the robot dataset (about 10 minutes on
 # 2 cores), then training (about 35-45 minutes). Resumable: run it again after a stop.

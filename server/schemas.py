@@ -49,6 +49,7 @@ class Health(_Model):
     demos: int
     rollouts: int
     jobs_running: int
+    viser_port: int | None = Field(default=None, description="port of the viser studio UI, when it runs")
 
 
 class TaskInfo(_Model):

@@ -67,6 +67,8 @@ class ServiceConfig:
     open_loop: actions executed per re-plan (the paper's 8).
     image_every: the rollout log stores camera images every this many steps.
     frame_every: `rollout_frame` is refreshed every this many steps.
+    viser_port: port of the viser UI beside the API, if one runs (shown by /api/health
+        so the landing page links to it).
     """
 
     data_dir: Path = Path("recordings")
@@ -76,6 +78,7 @@ class ServiceConfig:
     open_loop: int = 8
     image_every: int = 4
     frame_every: int = 4
+    viser_port: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,7 +205,7 @@ class StudioService:
             policy = f"loaded: {self._policy.config.name} ({self._policy_hash[:12]})"
         return Health(status="ok", version=self._version or "unknown", policy=policy,
                       demos=self.storage.count("demos"), rollouts=self.storage.count("rollouts"),
-                      jobs_running=self.jobs.running)
+                      jobs_running=self.jobs.running, viser_port=self.config.viser_port)
 
     def tasks(self) -> list[TaskInfo]:
         from demodiffusion_core.sim.tasks import TASK_CLASSES

@@ -69,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     token, generated = resolve_token(args.host, args.token)
     _set_torch_threads()
     service = StudioService(ServiceConfig(data_dir=args.data_dir, policy_path=args.checkpoint,
-                                          seed_examples=not args.no_examples))
+                                          seed_examples=not args.no_examples,
+                                          viser_port=None if args.headless else args.viser_port))
     service.start()
     viewer = None
     try:
@@ -81,16 +82,20 @@ def run(args: argparse.Namespace) -> int:
                 print(f"demodiffusion studio: error: the viser UI is not available ({exc}); "
                       "run with --headless for the API alone", file=sys.stderr)
                 return 2
-            viewer = launch_viewer(service, host=args.host, port=args.viser_port, api_url=f"http://{host}:{args.port}")
+            # The viser UI cannot check the API token, so off loopback it stays on 127.0.0.1
+            # (reach it through an SSH tunnel); only the token-checked API is exposed.
+            viser_host = args.host if is_loopback(args.host) else "127.0.0.1"
+            viewer = launch_viewer(service, host=viser_host, port=args.viser_port, api_url=f"http://{host}:{args.port}")
         app = create_app(service, token=token)
         query = f"?token={token}" if token else ""
         print(f"DemoDiffusion Studio API: http://{host}:{args.port}/{query}  (docs: http://{host}:{args.port}/docs{query})",
               flush=True)
         if viewer is not None:
-            print(f"viser UI: http://{host}:{args.viser_port}/", flush=True)
-            if not is_loopback(args.host):
-                print("warning: the viser UI has no token check; anyone who can reach this port can use it "
-                      "(use --headless, or a loopback --host with an SSH tunnel)", file=sys.stderr, flush=True)
+            if is_loopback(args.host):
+                print(f"viser UI: http://{host}:{args.viser_port}/", flush=True)
+            else:
+                print(f"viser UI: http://127.0.0.1:{args.viser_port}/ (loopback only: it has no token check; "
+                      f"use an SSH tunnel, e.g. ssh -L {args.viser_port}:127.0.0.1:{args.viser_port} HOST)", flush=True)
         if generated:
             print(f"API token (generated; send 'Authorization: Bearer <token>' or ?token=): {token}", flush=True)
         print(f"data folder: {service.storage.data_dir}", flush=True)
