@@ -5,7 +5,9 @@ closelaptop demo, 282 frames) on a temp folder. Measured server-side by the view
 own `RedrawStats`: `total` runs from the slider's on_update to the scene update call
 returning; `preview` is the service's preview (all chunks refined in one batched
 policy call); `draw` the scene update. Two patterns:
-- single moves: one value, then wait until drawn (what one click or key press costs);
+- single moves: one value, then wait until drawn (what one click or key press costs),
+  first to values never shown before ("cold": the policy runs), then back to the same
+  values in another order ("revisit": the service reuses the deterministic preview);
 - a drag: values every 1/30 s; stale ones are dropped by the latest-wins worker, and
   the figures are those of the values that were drawn.
 Target: total p50 < 150 ms on this CPU.
@@ -41,11 +43,15 @@ def run(repeats: int = 5) -> dict:
         viewer.pick_demo(info.id)
         viewer.wait_idle(120)  # the first preview loads the policy and plans the chunks
         rng = np.random.default_rng(0)
-        viewer.stats.clear()
-        for k in rng.uniform(0.05, 0.95, 10 * repeats):
-            viewer.set_noise_level(round(float(k), 2))
-            viewer.wait_idle(60)
-        single = viewer.stats.summary()
+        grid = np.round(np.arange(0.05, 0.951, 0.01), 2)
+        levels = rng.choice(grid, size=min(10 * repeats, len(grid)), replace=False)
+        single = {}
+        for name, values in (("cold", levels), ("revisit", rng.permutation(levels))):
+            viewer.stats.clear()
+            for k in values:
+                viewer.set_noise_level(float(k))
+                viewer.wait_idle(60)
+            single[name] = viewer.stats.summary()
         viewer.stats.clear()
         for k in np.linspace(0.1, 0.9, 6 * repeats):
             viewer.set_noise_level(round(float(k), 3))
@@ -55,10 +61,12 @@ def run(repeats: int = 5) -> dict:
         return {
             "demo_frames": info.frames,
             "threads": threads,
-            "single": single,
+            "single": single["cold"],
+            "revisit": single["revisit"],
             "drag": drag | {"events": 6 * repeats, "event_hz": DRAG_HZ},
             "target_p50_ms": TARGET_P50_MS,
-            "meets_target": bool(single["total"]["p50_ms"] < TARGET_P50_MS),
+            "meets_target": bool(single["cold"]["total"]["p50_ms"] < TARGET_P50_MS),
+            "meets_target_revisit": bool(single["revisit"]["total"]["p50_ms"] < TARGET_P50_MS),
         }
     finally:
         if viewer is not None:
@@ -71,10 +79,13 @@ def describe(r: dict) -> str:
     def row(name: str, s: dict) -> str:
         return f"  {name:8s} p50 {s['p50_ms']:7.1f} ms   p95 {s['p95_ms']:7.1f} ms   (n = {s['count']})"
 
-    s, d = r["single"], r["drag"]
+    s, v, d = r["single"], r["revisit"], r["drag"]
     lines = [f"studio s*/S slider -> redraw, server-side ({r['demo_frames']}-frame demo, {r['threads']} torch threads)",
-             "single moves:", row("total", s["total"]), row("preview", s["preview"]), row("draw", s["draw"]),
+             "single moves to new values (the policy runs):",
+             row("total", s["total"]), row("preview", s["preview"]), row("draw", s["draw"]),
+             "single moves back to values seen before (preview reused):", row("total", v["total"]),
              f"drag at {d['event_hz']:.0f} Hz ({d['events']} events, {d['dropped']} dropped as stale):",
              row("total", d["total"]), row("preview", d["preview"]),
-             f"target: total p50 < {r['target_p50_ms']:.0f} ms -> {'met' if r['meets_target'] else 'NOT met'}"]
+             f"target: total p50 < {r['target_p50_ms']:.0f} ms -> new values {'met' if r['meets_target'] else 'NOT met'}, "
+             f"revisited {'met' if r['meets_target_revisit'] else 'NOT met'}"]
     return "\n".join(lines)

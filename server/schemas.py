@@ -191,6 +191,7 @@ class Preview(_Model):
     refined_gripper: list[float] = Field(description="(T,) closing in [0, 1]")
     chunks: int
     seconds: float = Field(description="wall time of the refinement call")
+    cached: bool = Field(default=False, description="True when the same preview (demo version, k, seed) was reused")
     policy_samples: list[list[list[float]]] = Field(default_factory=list)
 
 

@@ -162,6 +162,10 @@ class StudioService:
         self._local = threading.local()
         self._derived = _LRU(16)
         self._plans = _LRU(16)
+        # Previews are deterministic in (demo version, policy, k, seed): scrubbing back to a
+        # value already seen redraws at once instead of re-running the policy (~25 ms per
+        # denoising step for a 282-frame demo on one core).
+        self._previews = _LRU(256)
         self._frames = _LRU(8)
         self._version: str | None = None
         self._started = False
@@ -370,6 +374,7 @@ class StudioService:
             self.storage.remove_folder("demos", demo_id)
             self._derived.drop(lambda key: key[0] == demo_id)
             self._plans.drop(lambda key: key[0] == demo_id)
+            self._previews.drop(lambda key: key[0] == demo_id)
 
     def demo_data(self, demo_id: str) -> DemoData:
         info = self.get_demo(demo_id)
@@ -393,15 +398,21 @@ class StudioService:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValidationError(f"seed: {seed!r}, expected a non-negative integer")
         info = self.get_demo(demo_id)
-        policy, _, _ = self._get_policy()
+        policy, policy_hash, _ = self._get_policy()
+        key = (demo_id, info.edits.model_dump_json(), policy_hash, method, k, seed)
+        cached = self._previews.get(key)
+        if cached is not None:
+            return cached.model_copy(deep=True, update={"cached": True})
         plan = self._plan(demo_id, info.edits, policy)
         result = run_preview(plan, policy, k, seed, solver=self._solver())
-        return Preview(
+        preview = Preview(
             demo_id=demo_id, method=method, noise_level=k, seed=seed,  # type: ignore[arg-type]
             timestamps=result.timestamps.tolist(), retargeted_tcp=result.retargeted_tcp.tolist(),
             refined_tcp=result.refined_tcp.tolist(), retargeted_gripper=result.retargeted_gripper.tolist(),
             refined_gripper=result.refined_gripper.tolist(), chunks=plan.num_chunks, seconds=result.seconds,
         )
+        self._previews.put(key, preview)
+        return preview.model_copy(deep=True)
 
     # ------------------------------------------------------------------ demo internals
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from server.schemas import DemoEdits
 import torch
 
 from demodiffusion_core.demo import retarget_to_robot
@@ -114,3 +116,18 @@ def test_service_preview_method_limits(service, release_bytes) -> None:
     assert service.preview(info.id, noise_level=1.0, seed=5).refined_tcp == pol.refined_tcp
     with pytest.raises(ValidationError, match="method"):
         service.preview(info.id, method="teleop")
+
+
+def test_a_repeated_preview_is_reused_and_identical(service, release_bytes) -> None:
+    demo_id = service.import_demo(release_bytes, "closelaptop.npy", "close_laptop").id
+    first = service.preview(demo_id, "demodiffusion", 0.4, seed=3)
+    again = service.preview(demo_id, "demodiffusion", 0.4, seed=3)
+    other_seed = service.preview(demo_id, "demodiffusion", 0.4, seed=4)
+    assert not first.cached and again.cached and not other_seed.cached
+    assert again.refined_tcp == first.refined_tcp
+    assert other_seed.refined_tcp != first.refined_tcp
+    again.refined_tcp[0][0] += 1.0  # a caller's change does not leak into the cache
+    assert service.preview(demo_id, "demodiffusion", 0.4, seed=3).refined_tcp == first.refined_tcp
+    service.edit_demo(demo_id, DemoEdits(trim_end=20))  # a new demo version is computed afresh
+    edited = service.preview(demo_id, "demodiffusion", 0.4, seed=3)
+    assert not edited.cached and len(edited.refined_tcp) == len(first.refined_tcp) - 20
