@@ -335,8 +335,9 @@ class StudioService:
                                 message=f"queued: {len(videos)} videos of {task_obj.name}")
 
     def create_simulated_demo(self, task: str, seed: int) -> JobInfo:
-        """A synthetic human demo of `task` (the `human` seed stream, `seed`), as a job
-        whose result is `{"demo_id": ...}`."""
+        """A synthetic human demo of `task` (the `human` seed stream, `seed`) recorded by
+        the simulated capture rig (per-view synthetic estimates, triangulated), as a job
+        whose result is `{"demo_id": ...}`; the rig is stored with the demo."""
         from demodiffusion_core.sim.tasks import make_task
 
         task_obj = make_task(task)
@@ -458,16 +459,27 @@ class StudioService:
 
     def _simulated_demo(self, task: str, seed: int) -> DemoInfo:
         from demodiffusion_core.sim.episodes import episode_seed_sequence
+        from demodiffusion_core.sim.capture_demo import capture_with_rig
         from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
         from demodiffusion_core.sim.task import layout_to_dict
         from demodiffusion_core.sim.tasks import make_task
 
         params = HumanDemoParams()
-        human = synthesize_demo(make_task(task), params, np.random.default_rng(episode_seed_sequence(task, seed, "human")))
-        return self._create_demo(human.hand, lambda path: save_npz(human.hand, path), "input.npz", source="simulated",
+        rng = np.random.default_rng(episode_seed_sequence(task, seed, "human"))
+        human = synthesize_demo(make_task(task), params, rng)
+        # Recorded as a real demo is: the capture cameras see the true keypoints through
+        # the synthetic estimator, and the hand is triangulated back.
+        capture = capture_with_rig(human, rng)
+        hand = capture.hand
+
+        def extras(folder: Path) -> None:
+            write_json(folder / "rig.json", capture.rig.to_dict())
+            write_json(folder / "capture_report.json", capture.triangulation.summary())
+
+        return self._create_demo(hand, lambda path: save_npz(hand, path), "input.npz", source="simulated",
                                  task=task, prompt=make_task(task).prompt, name=f"{task} (synthetic human, seed {seed})",
                                  tool_offset=tuple(float(v) for v in retarget_tool_offset(params)),
-                                 layout=layout_to_dict(human.layout))
+                                 layout=layout_to_dict(human.layout), extras=extras)
 
     @staticmethod
     def _retarget_params(meta: dict, edits: DemoEdits) -> RetargetParams:

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 
 from demodiffusion_core.policy.bundled import bundled_checkpoint_path
 from demodiffusion_core.robot.model import PandaModel
+from demodiffusion_core.sim.scene import CAPTURE_CAMERAS
 from server.api import create_app
 from tests.conftest import REAL_DEMO_FRAMES
 
@@ -216,3 +217,14 @@ def test_demo_from_two_videos_with_mediapipe(client, service, tmp_path) -> None:
     folder = service.storage.folder("demos", demo["id"])
     assert sorted(p.name for p in (folder / "videos").iterdir()) == ["c0.video", "c1.video"]
     assert not (service.storage.data_dir / "uploads" / r.json()["id"]).exists()
+
+
+def test_a_simulated_demo_is_recorded_by_the_capture_rig(service) -> None:
+    job = service.wait_job(service.create_simulated_demo("close_laptop", 2).id)
+    assert job.state == "succeeded", job.error
+    data = service.demo_data(job.result["demo_id"])
+    assert data.rig is not None and data.rig.names == CAPTURE_CAMERAS
+    # Triangulated from noisy, outlier-ridden views: some keypoints are invalid (NaN), none zero.
+    valid = np.asarray(data.hand.valid)
+    assert 0.8 < valid.mean() < 1.0
+    assert not np.any(np.all(np.asarray(data.hand.keypoints)[valid] == 0.0, axis=-1))
