@@ -42,6 +42,7 @@ from server.schemas import (
     PolicyInfo,
     Preview,
     RigInfo,
+    RecordDemoRequest,
     RolloutCreated,
     RolloutInfo,
     RolloutRequest,
@@ -264,6 +265,11 @@ def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one sho
                            prompt: Annotated[str | None, Form(max_length=500)] = None) -> JobInfo:
         data = {Path(v.filename or f"camera{i}").stem: _read_upload(s, v, "video") for i, v in enumerate(videos)}
         return s.import_demo_from_videos(data, rig_id, task, prompt)
+
+    @app.post("/api/demos/record", response_model=JobInfo, status_code=202, responses=_ERRORS)
+    def record_demo(body: RecordDemoRequest) -> JobInfo:
+        """Record the rig's connected cameras, then process the recording into a demo."""
+        return s.record_demo_from_cameras(body.rig_id, body.seconds, body.task, body.prompt)
 
     @app.post("/api/demos/simulated", response_model=JobInfo, status_code=202, responses=_ERRORS)
     def simulated_demo(body: SimulatedDemoRequest) -> JobInfo:

@@ -19,10 +19,10 @@ from demodiffusion_core.types import HandTrajectory
 #: Stored ids: a lowercase prefix, a dash and 12 hex digits (e.g. "demo-0123456789ab").
 ID_PATTERN = r"^[a-z]{2,8}-[0-9a-f]{12}$"
 
-JobKind = Literal["process-demo", "simulate-demo", "calibrate", "rollout", "eval", "seed-examples"]
+JobKind = Literal["process-demo", "record-demo", "simulate-demo", "calibrate", "rollout", "eval", "seed-examples"]
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 MethodName = Literal["kinematic", "policy", "demodiffusion"]
-DemoSource = Literal["release-npy", "npz", "simulated", "videos"]
+DemoSource = Literal["release-npy", "npz", "simulated", "videos", "cameras"]
 
 
 def _check_nudge(v: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -146,6 +146,13 @@ class CreatedId(_Model):
 class SimulatedDemoRequest(_Model):
     task: str
     seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class RecordDemoRequest(_Model):
+    rig_id: str = Field(pattern=ID_PATTERN)
+    seconds: float = Field(gt=0, le=120, description="how long to record, seconds")
+    task: str
+    prompt: str | None = Field(None, max_length=500)
 
 
 class RolloutRequest(_Model):

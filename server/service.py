@@ -20,7 +20,8 @@ from typing import Any, Callable, Hashable
 import numpy as np
 
 from demodiffusion_core.atomic import atomic_write
-from demodiffusion_core.checks import check_unit_interval
+from demodiffusion_core.capture.rig import CameraRig
+from demodiffusion_core.checks import check_positive, check_unit_interval
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.hand.io import load_npz, load_release_npy, save_npz
@@ -52,6 +53,8 @@ from server.storage import Storage, check_id, now_iso, read_json, write_json
 RELEASE_EXAMPLE = ("closelaptop_righthand_3d_keypoints.npy", "close_laptop")
 #: Marker written once the example demos were created (so they are made on first start only).
 EXAMPLES_MARKER = "examples.json"
+#: Longest recording from connected cameras one job makes, seconds.
+MAX_RECORD_SECONDS = 120.0
 #: The policy camera whose latest frame `rollout_frame` returns.
 FRAME_CAMERA = "exterior"
 
@@ -148,11 +151,15 @@ class StudioService:
         policy: inject an already loaded policy (tests); None loads `config.policy_path`
             (or the bundled checkpoint) on first use.
         policy_hash: the injected policy's identifier, logged with rollouts.
+        camera_sources: opens the cameras of a rig for recording (default
+            `capture.live.open_sources`: the OpenCV / RealSense cameras connected).
     """
 
     def __init__(self, config: ServiceConfig, *, policy: DiffusionPolicy | None = None,
-                 policy_hash: str | None = None) -> None:
+                 policy_hash: str | None = None,
+                 camera_sources: Callable[[CameraRig], list] | None = None) -> None:
         self.config = config
+        self._camera_sources = camera_sources
         self.storage = Storage(config.data_dir)
         self.jobs = JobRunner(self.storage)
         self._policy = policy
@@ -301,30 +308,14 @@ class StudioService:
             raise
 
         def job(ctx: JobContext) -> dict:
-            from demodiffusion_core.capture.process import process_demo
-            from demodiffusion_core.hand.estimators.mediapipe import MediaPipeConfig, MediaPipeEstimator
-
-            def progress(fraction: float, message: str) -> None:
-                ctx.check_cancelled()
-                ctx.progress(0.9 * fraction, message)
-
             try:
-                hand, report = process_demo(rig, paths, MediaPipeEstimator(MediaPipeConfig()), progress=progress)
-                ctx.progress(0.95, "retargeting")
-
-                def extras(folder: Path) -> None:
+                def keep(folder: Path) -> None:
                     (folder / "videos").mkdir()
-                    for view, path in paths.items():
+                    for path in paths.values():
                         path.rename(folder / "videos" / path.name)
-                    write_json(folder / "rig.json", rig.to_dict())
-                    write_json(folder / "process_report.json", report.to_dict(hand))
 
-                info = self._create_demo(hand, lambda path: save_npz(hand, path), "input.npz", source="videos",
-                                         task=task_obj.name, prompt=prompt or task_obj.prompt,
-                                         name=f"{task_obj.name} (videos, {len(paths)} views)",
-                                         tool_offset=(0.0, 0.0, 0.0), layout=None, extras=extras,
-                                         meta_extra={"rig_id": rig_id})
-                return {"demo_id": info.id, "views": sorted(paths), "notes": list(report.notes)}
+                return self._demo_from_views(ctx, rig, rig_id, paths, task_obj.name, prompt, source="videos",
+                                             name=f"{task_obj.name} (videos, {len(paths)} views)", keep=keep)
             finally:
                 shutil.rmtree(scratch, ignore_errors=True)
 
@@ -333,6 +324,82 @@ class StudioService:
 
         return self.jobs.submit("process-demo", job, job_id=job_id, on_skip=skipped,
                                 message=f"queued: {len(videos)} videos of {task_obj.name}")
+
+    def record_demo_from_cameras(self, rig_id: str, seconds: float, task: str, prompt: str | None = None) -> JobInfo:
+        """Record the connected cameras of rig `rig_id` for `seconds`, then process the
+        recording as videos (MediaPipe per view, triangulation, filtering) into a demo; a
+        job whose result is `{"demo_id", "views", "notes"}`. The MCAP recording is kept in
+        the demo's folder.
+
+        Raises:
+            CameraError: at once, when no camera (or fewer than the rig needs) is connected.
+        """
+        from demodiffusion_core.capture.live import open_sources, read_recording, record
+        from demodiffusion_core.sim.tasks import make_task
+
+        task_obj = make_task(task)
+        rig = self._load_rig(rig_id)
+        seconds = check_positive("seconds", seconds)
+        if seconds > MAX_RECORD_SECONDS:
+            raise ValidationError(f"seconds: {seconds}, expected at most {MAX_RECORD_SECONDS} s")
+        sources = (self._camera_sources or open_sources)(rig)
+        job_id = self.storage.new_id("jobs")
+        scratch = self.storage.scratch(job_id)
+
+        def close_sources() -> None:
+            for source in sources:
+                source.close()
+
+        def job(ctx: JobContext) -> dict:
+            path = scratch / "recording.mcap"
+            try:
+                try:
+                    record(sources, path, seconds, rig=rig,
+                           progress=lambda f, m: (ctx.check_cancelled(), ctx.progress(0.4 * f, m)))
+                finally:
+                    close_sources()
+                recording = read_recording(path)
+                views = {name: (lambda view=view: view) for name, view in recording.views.items()}
+                return self._demo_from_views(
+                    ctx, rig, rig_id, views, task_obj.name, prompt, source="cameras",
+                    name=f"{task_obj.name} (cameras, {len(views)} views)",
+                    keep=lambda folder: path.rename(folder / "recording.mcap"), start=0.4)
+            finally:
+                shutil.rmtree(scratch, ignore_errors=True)
+
+        def skipped() -> None:
+            close_sources()
+            shutil.rmtree(scratch, ignore_errors=True)
+
+        return self.jobs.submit("record-demo", job, job_id=job_id, on_skip=skipped, lane="cameras",
+                                message=f"queued: {seconds:g} s from {len(sources)} cameras")
+
+    def _demo_from_views(self, ctx: JobContext, rig: CameraRig, rig_id: str, views: dict, task: str,
+                         prompt: str | None, *, source: str, name: str, keep: Callable[[Path], None],
+                         start: float = 0.0) -> dict:
+        """Per-view MediaPipe, triangulation and filtering of `views` (name -> video path or
+        opener), then a new demo that keeps the inputs (`keep(folder)`), the rig and the
+        processing report."""
+        from demodiffusion_core.capture.process import process_demo
+        from demodiffusion_core.hand.estimators.mediapipe import MediaPipeConfig, MediaPipeEstimator
+        from demodiffusion_core.sim.tasks import make_task
+
+        def progress(fraction: float, message: str) -> None:
+            ctx.check_cancelled()
+            ctx.progress(start + (0.9 - start) * fraction, message)
+
+        hand, report = process_demo(rig, views, MediaPipeEstimator(MediaPipeConfig()), progress=progress)
+        ctx.progress(0.95, "retargeting")
+
+        def extras(folder: Path) -> None:
+            keep(folder)
+            write_json(folder / "rig.json", rig.to_dict())
+            write_json(folder / "process_report.json", report.to_dict(hand))
+
+        info = self._create_demo(hand, lambda path: save_npz(hand, path), "input.npz", source=source, task=task,
+                                 prompt=prompt or make_task(task).prompt, name=name, tool_offset=(0.0, 0.0, 0.0),
+                                 layout=None, extras=extras, meta_extra={"rig_id": rig_id})
+        return {"demo_id": info.id, "views": sorted(views), "notes": list(report.notes)}
 
     def create_simulated_demo(self, task: str, seed: int) -> JobInfo:
         """A synthetic human demo of `task` (the `human` seed stream, `seed`) recorded by

@@ -231,3 +231,21 @@ def test_upload_archives_are_read_or_rejected_clearly() -> None:
     assert images == {"cam1": [b"1", b"2"], "cam0": [b"a"]}
     with pytest.raises(ValidationError, match="not in a camera folder"):
         board_images_from_zip(_zip({"loose.png": b"x"}))
+
+
+def test_recording_from_cameras_without_cameras_says_so(studio, monkeypatch) -> None:
+    import demodiffusion_core.capture.live as live
+    from demodiffusion_core.sim.capture_demo import simulated_capture_rig
+
+    viewer, service, demo_id = studio
+    monkeypatch.setattr(live, "list_cameras", lambda *a, **k: [])
+    event = type("Event", (), {"client": None})()
+    click = viewer.ctx.guard("Record from cameras", viewer.demo._record_from_cameras)
+    assert not service.list_rigs()
+    click(event)
+    assert viewer.errors[-1].startswith("Record from cameras: ValidationError: no rig stored")
+    service.add_rig(json.dumps(simulated_capture_rig().to_dict()).encode(), "sim rig")
+    viewer.demo.refresh_rigs()
+    click(event)
+    assert "no cameras found" in viewer.errors[-1]
+    assert not viewer.demo.record_cameras.disabled  # the UI stays usable

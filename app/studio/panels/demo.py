@@ -1,6 +1,6 @@
 """Demo panel: pick, import (release .npy / our .npz, or multi-view videos plus a rig),
-record (from the simulated capture rig: no real cameras are connected to this build),
-delete.
+record (from the cameras of a stored rig when they are connected, else from the
+simulated capture rig), delete.
 
 Picking a demo draws it: the task scene with the demo's layout, the capture rig, the
 human hand, the retargeted path; then tells the other panels ("demo" event).
@@ -97,13 +97,19 @@ class DemoPanel:
             self.delete = gui.add_button("Delete demo", color="red", icon=viser.Icon.TRASH,
                                          hint="removes the demo; its rollouts keep their logs")
             with gui.add_folder("Record (simulated capture rig)", expand_by_default=True):
-                gui.add_markdown("No cameras are connected: a synthetic human performs the task "
-                                 "in front of the simulation's four capture cameras.")
+                gui.add_markdown("A synthetic human performs the task in front of the simulation's "
+                                 "four capture cameras; its hand is estimated per view and triangulated.")
                 self.record_task = gui.add_dropdown("Task", tasks, initial_value=tasks[0])
                 self.record_seed = gui.add_number("Seed", 1, min=0, max=2**31 - 1, step=1,
                                                  hint="the example demos use seed 0")
                 self.record = gui.add_button("Record demo", icon=viser.Icon.VIDEO)
                 self.record_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            with gui.add_folder("Record (connected cameras)", expand_by_default=False):
+                gui.add_markdown("The cameras of a stored rig (OpenCV / RealSense), then MediaPipe per "
+                                 "view and triangulation. Without cameras, use the simulated rig above.")
+                self.camera_rig = IdDropdown(gui, "Rig", "(no rigs stored)")
+                self.camera_seconds = gui.add_number("Seconds", 10.0, min=1.0, max=120.0, step=1.0)
+                self.record_cameras = gui.add_button("Record from cameras", icon=viser.Icon.CAMERA)
             with gui.add_folder("Import", expand_by_default=False):
                 self.import_task = gui.add_dropdown("Task of the upload", tasks, initial_value=tasks[0])
                 self.upload = gui.add_upload_button("Upload .npy / .npz", icon=viser.Icon.UPLOAD,
@@ -115,6 +121,7 @@ class DemoPanel:
         refresh.on_click(ctx.guard("Refresh demos", lambda e: self.refresh()))
         self.delete.on_click(ctx.guard("Delete demo", self._delete))
         self.record.on_click(ctx.guard("Record demo", self._record))
+        self.record_cameras.on_click(ctx.guard("Record from cameras", self._record_from_cameras))
         self.upload.on_upload(ctx.guard("Import demo", self._import))
         self.upload_videos.on_upload(ctx.guard("Import videos", self._import_videos))
         ctx.on("demos", self.refresh)
@@ -128,7 +135,9 @@ class DemoPanel:
         self.picker.refresh([(d.id, f"{d.name} · {d.task} ({d.id[-4:]})") for d in demos], select)
 
     def refresh_rigs(self) -> None:
-        self.video_rig.refresh([(r.id, f"{r.name} ({len(r.cameras)} cameras)") for r in self.ctx.service.list_rigs()])
+        rigs = [(r.id, f"{r.name} ({len(r.cameras)} cameras)") for r in self.ctx.service.list_rigs()]
+        self.video_rig.refresh(rigs)
+        self.camera_rig.refresh(rigs)
 
     def pick(self, demo_id: str) -> None:
         """Select and draw a demo (as if picked in the dropdown)."""
@@ -151,23 +160,34 @@ class DemoPanel:
     def _record(self, event: viser.GuiEvent) -> None:
         task, seed = self.record_task.value, int(self.record_seed.value)
         job = self.ctx.service.create_simulated_demo(task, seed)
-        self.record.disabled = True
+        self._follow_recording(job.id, event.client, self.record, f"{task}, seed {seed}")
+
+    def _record_from_cameras(self, event: viser.GuiEvent) -> None:
+        rig_id = self.camera_rig.selected_id
+        if rig_id is None:
+            raise ValidationError("no rig stored; add one in the Calibration panel (upload or calibrate)")
+        task = self.record_task.value
+        job = self.ctx.service.record_demo_from_cameras(rig_id, float(self.camera_seconds.value), task)
+        self._follow_recording(job.id, event.client, self.record_cameras, f"{task}, from cameras")
+
+    def _follow_recording(self, job_id: str, client: viser.ClientHandle | None, button: viser.GuiButtonHandle,
+                          what: str) -> None:
+        """Show the recording job's progress; open the demo it makes."""
+        button.disabled = True
         self.record_progress.visible = True
-        client = event.client
 
         def wait() -> None:
             try:
-                done = self.ctx.wait_job(job.id, lambda j: setattr(self.record_progress, "value", 100 * j.progress))
+                done = self.ctx.wait_job(job_id, lambda j: setattr(self.record_progress, "value", 100 * j.progress))
             finally:
-                self.record.disabled = False
+                button.disabled = False
                 self.record_progress.visible = False
             if done is None:
                 return
             if done.state != "succeeded":
                 raise job_failed(done)
-            demo_id = done.result["demo_id"]
-            self.ctx.notify(client, "Demo recorded", f"{task}, seed {seed}")
-            self.pick(demo_id)
+            self.ctx.notify(client, "Demo recorded", what)
+            self.pick(done.result["demo_id"])
 
         self.ctx.spawn("Record demo", wait, client)
 
