@@ -21,7 +21,8 @@ from pathlib import Path
 from app.output import emit
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.capture.keypoints2d import save_keypoints2d
-from demodiffusion_core.capture.process import HandFilter, ProcessConfig, process_demo
+from demodiffusion_core.capture.process import ProcessConfig, process_demo
+from demodiffusion_core.hand.filtering import HandFilter
 from demodiffusion_core.capture.rig import load_rig
 from demodiffusion_core.capture.triangulation import TriangulationConfig
 from demodiffusion_core.capture.video import MAX_DROP_FRACTION

@@ -16,7 +16,7 @@ import numpy as np
 
 from app.output import emit
 from demodiffusion_core.capture.keypoints2d import load_keypoints2d
-from demodiffusion_core.capture.process import HandFilter
+from demodiffusion_core.hand.filtering import HandFilter
 from demodiffusion_core.capture.rig import load_rig
 from demodiffusion_core.capture.triangulation import TriangulationConfig, to_hand_trajectory, triangulate
 from demodiffusion_core.errors import DemoDiffusionError

@@ -35,8 +35,8 @@ from demodiffusion_core.capture.video import MAX_DROP_FRACTION, SyncResult, Vide
 from demodiffusion_core.checks import check_positive
 from demodiffusion_core.errors import DemoDiffusionError, ValidationError
 from demodiffusion_core.hand.estimators.base import HandEstimator, ViewKeypoints, check_handedness
-from demodiffusion_core.hand.filtering import fill_gaps, reject_outliers, smooth
-from demodiffusion_core.types import SMOOTHINGS, HandTrajectory, RetargetParams
+from demodiffusion_core.hand.filtering import HandFilter
+from demodiffusion_core.types import HandTrajectory
 
 #: Called as progress(fraction done in [0, 1], what is happening).
 JobProgress = Callable[[float, str], None]
@@ -44,53 +44,8 @@ JobProgress = Callable[[float, str], None]
 #: `VideoReader`'s interface (a recorded camera: `capture.live.RecordedView`).
 ViewSource = Union[str, os.PathLike, Callable[[], VideoReader]]
 
-_RETARGET = RetargetParams()
 #: Share of the progress bar given to hand estimation (decoding and detection).
 _ESTIMATION_SHARE = 0.85
-
-
-@dataclass(frozen=True)
-class HandFilter:
-    """Temporal filtering of the triangulated keypoints (`hand.filtering`).
-
-    Defaults are the retargeting's (`RetargetParams`).
-
-    Attributes:
-        outlier_threshold_m: keypoints this far from their running median become
-            invalid; 0 disables.
-        outlier_window: odd number of frames of the running median.
-        max_gap_s: invalid runs up to this long are interpolated.
-        smoothing: "none", "ema" or "zero-phase".
-        cutoff_hz: cutoff of the zero-phase low-pass.
-        ema_alpha: weight of the new sample in the EMA.
-    """
-
-    outlier_threshold_m: float = _RETARGET.outlier_threshold
-    outlier_window: int = _RETARGET.outlier_window
-    max_gap_s: float = _RETARGET.max_gap_s
-    smoothing: str = _RETARGET.smoothing
-    cutoff_hz: float = _RETARGET.cutoff_hz
-    ema_alpha: float = _RETARGET.ema_alpha
-
-    def __post_init__(self) -> None:
-        if self.smoothing not in SMOOTHINGS:
-            raise ValidationError(f"smoothing: {self.smoothing!r}, expected one of {', '.join(SMOOTHINGS)}")
-        if not (np.isfinite(self.max_gap_s) and self.max_gap_s >= 0):
-            raise ValidationError(f"max_gap_s: {self.max_gap_s!r}, expected seconds >= 0")
-
-    def apply(self, traj: HandTrajectory) -> tuple[HandTrajectory, dict]:
-        """The filtered trajectory and a JSON-ready account of what changed."""
-        cleaned, outliers = reject_outliers(traj, self.outlier_threshold_m, self.outlier_window)
-        filled, gaps = fill_gaps(cleaned, int(round(self.max_gap_s * traj.rate_hz)))
-        smoothed = smooth(filled, self.smoothing, ema_alpha=self.ema_alpha, cutoff_hz=self.cutoff_hz)
-        return smoothed, {
-            "smoothing": self.smoothing,
-            "cutoff_hz": self.cutoff_hz,
-            "outliers_rejected": int(outliers.sum()),
-            "gaps_filled": len(gaps.filled),
-            "keypoints_filled": int(sum(g.length for g in gaps.filled)),
-            "gaps_left_invalid": len(gaps.unfilled),
-        }
 
 
 @dataclass(frozen=True)

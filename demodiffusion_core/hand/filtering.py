@@ -21,7 +21,7 @@ import numpy as np
 from scipy import signal
 
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.types import HandTrajectory
+from demodiffusion_core.types import SMOOTHINGS, HandTrajectory, RetargetParams
 
 
 @dataclass(frozen=True)
@@ -180,3 +180,61 @@ def smooth(traj: HandTrajectory, method: str, *, ema_alpha: float = 0.1, cutoff_
     if method == "zero-phase":
         return zero_phase(traj, cutoff_hz)
     raise ValidationError(f"smoothing: {method!r}, expected none, ema or zero-phase")
+
+
+_DEFAULTS = RetargetParams()
+
+
+@dataclass(frozen=True)
+class HandFilter:
+    """The cleaning chain every tracked hand goes through, in order: glitch rejection
+    (running median), gap interpolation, smoothing. Retargeting and capture share it.
+
+    Defaults are the retargeting's (`RetargetParams`).
+
+    Attributes:
+        outlier_threshold_m: keypoints this far from their running median become
+            invalid; 0 disables.
+        outlier_window: odd number of frames of the running median.
+        max_gap_s: invalid runs up to this long are interpolated.
+        smoothing: "none", "ema" or "zero-phase".
+        cutoff_hz: cutoff of the zero-phase low-pass.
+        ema_alpha: weight of the new sample in the EMA.
+    """
+
+    outlier_threshold_m: float = _DEFAULTS.outlier_threshold
+    outlier_window: int = _DEFAULTS.outlier_window
+    max_gap_s: float = _DEFAULTS.max_gap_s
+    smoothing: str = _DEFAULTS.smoothing
+    cutoff_hz: float = _DEFAULTS.cutoff_hz
+    ema_alpha: float = _DEFAULTS.ema_alpha
+
+    def __post_init__(self) -> None:
+        if self.smoothing not in SMOOTHINGS:
+            raise ValidationError(f"smoothing: {self.smoothing!r}, expected one of {', '.join(SMOOTHINGS)}")
+        if not (np.isfinite(self.max_gap_s) and self.max_gap_s >= 0):
+            raise ValidationError(f"max_gap_s: {self.max_gap_s!r}, expected seconds >= 0")
+
+    @classmethod
+    def of(cls, params: RetargetParams) -> "HandFilter":
+        """The filter a retargeting with `params` applies."""
+        return cls(params.outlier_threshold, params.outlier_window, params.max_gap_s, params.smoothing,
+                   params.cutoff_hz, params.ema_alpha)
+
+    def clean(self, traj: HandTrajectory) -> tuple[HandTrajectory, np.ndarray, GapReport]:
+        """(filtered trajectory, (T, 21) bool outliers rejected, the gaps found)."""
+        cleaned, outliers = reject_outliers(traj, self.outlier_threshold_m, self.outlier_window)
+        filled, gaps = fill_gaps(cleaned, int(round(self.max_gap_s * traj.rate_hz)))
+        return smooth(filled, self.smoothing, ema_alpha=self.ema_alpha, cutoff_hz=self.cutoff_hz), outliers, gaps
+
+    def apply(self, traj: HandTrajectory) -> tuple[HandTrajectory, dict]:
+        """The filtered trajectory and a JSON-ready account of what changed."""
+        smoothed, outliers, gaps = self.clean(traj)
+        return smoothed, {
+            "smoothing": self.smoothing,
+            "cutoff_hz": self.cutoff_hz,
+            "outliers_rejected": int(outliers.sum()),
+            "gaps_filled": len(gaps.filled),
+            "keypoints_filled": int(sum(g.length for g in gaps.filled)),
+            "gaps_left_invalid": len(gaps.unfilled),
+        }

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from demodiffusion_core.errors import RetargetError
-from demodiffusion_core.hand.filtering import GapReport, fill_gaps, reject_outliers, smooth
+from demodiffusion_core.hand.filtering import GapReport, HandFilter
 from demodiffusion_core.types import HandTrajectory, RetargetedTrajectory, RetargetParams
 
 WRIST, THUMB_TIP, INDEX_TIP = 0, 4, 8
@@ -118,9 +118,7 @@ def retarget(traj: HandTrajectory, params: RetargetParams | None = None) -> tupl
         RetargetError: no frame at all defines a gripper pose.
     """
     params = params or RetargetParams()
-    cleaned, outliers = reject_outliers(traj, params.outlier_threshold, params.outlier_window)
-    filled, gaps = fill_gaps(cleaned, int(round(params.max_gap_s * traj.rate_hz)))
-    smoothed = smooth(filled, params.smoothing, ema_alpha=params.ema_alpha, cutoff_hz=params.cutoff_hz)
+    smoothed, outliers, gaps = HandFilter.of(params).clean(traj)
 
     needed = [WRIST, THUMB_TIP] + ([INDEX_TIP] if params.variant == "thumb-index" else list(OTHER_TIPS))
     present = smoothed.valid[:, needed].all(axis=1)

@@ -399,3 +399,19 @@ def test_reject_outliers_on_real_demo(real_demo_path: Path):
     # a looser threshold never flags more
     _, loose = reject_outliers(traj, threshold_m=0.08, window=9)
     assert not np.any(loose & ~mask)
+
+
+def test_retargeting_and_capture_share_one_cleaning_chain(real_demo_path) -> None:
+    """HandFilter.of(params) is exactly what `retarget` applies before building poses."""
+    from demodiffusion_core.hand.filtering import HandFilter
+    from demodiffusion_core.hand.io import load_release_npy
+    from demodiffusion_core.retarget.gripper import retarget
+    from demodiffusion_core.types import RetargetParams
+
+    hand, _ = load_release_npy(real_demo_path)
+    params = RetargetParams(smoothing="ema")
+    filtered, outliers, _ = HandFilter.of(params).clean(hand)
+    retargeted, report = retarget(hand, params)
+    np.testing.assert_allclose(retargeted.tcp_poses[:, :3, 3], filtered.keypoints[:, 0], atol=1e-12)
+    assert report.outlier_frames == tuple(int(i) for i in np.flatnonzero(outliers.any(axis=1)))
+    assert outliers.any()  # the release demo's wrist glitches (frames ~100-200)
