@@ -6,16 +6,13 @@ import pytest
 
 from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.policy.checkpoint import load_policy
-from demodiffusion_core.policy.config import get_config
-from demodiffusion_core.policy.train import train
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.rollout import ExecutorConfig, execute
 from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
 from demodiffusion_core.sim.task import TaskEnv
 from demodiffusion_core.sim.tasks import make_task
 from demodiffusion_core.types import RetargetParams
-from tests.policy.conftest import HashingEncoder, write_dataset
+from tests.policy.conftest import train_tiny_policy
 
 
 @pytest.fixture(scope="module")
@@ -34,14 +31,7 @@ def bear(solver):
 
 @pytest.fixture(scope="module")
 def tiny_policy(tmp_path_factory):
-    import torch
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("rollout")
-    train(get_config("tiny").with_(train_steps=20), write_dataset(root / "d"), root / "p.ckpt", encoder=HashingEncoder())
-    policy, _ = load_policy(root / "p.ckpt")
-    policy._encoder = HashingEncoder()  # the task prompts are not in this toy policy's cache
-    return policy
+    return train_tiny_policy(tmp_path_factory.mktemp("rollout"))[1]
 
 
 def test_kinematic_replays_a_clean_demo(bear, solver) -> None:

@@ -4,23 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from demodiffusion_core.policy.checkpoint import load_policy
-from demodiffusion_core.policy.config import get_config
-from demodiffusion_core.policy.train import train
 from server.service import ServiceConfig, StudioService
-from tests.policy.conftest import HashingEncoder, write_dataset
+from tests.policy.conftest import train_tiny_policy
 
 
 def tiny_policy(root: Path):
     """A 20-step tiny policy on the toy dataset (fast; its outputs are arbitrary)."""
-    import torch
-
-    torch.set_num_threads(1)
-    train(get_config("tiny").with_(train_steps=20), write_dataset(root / "dataset"), root / "tiny.ckpt",
-          encoder=HashingEncoder())
-    policy, _ = load_policy(root / "tiny.ckpt")
-    policy._encoder = HashingEncoder()  # the task prompts are not in this toy policy's cache
-    return policy
+    return train_tiny_policy(root)[1]
 
 
 def studio_service(root: Path, real_demo: Path) -> tuple[StudioService, str]:

@@ -24,6 +24,7 @@ from demodiffusion_core.capture.live import (
     record,
 )
 from demodiffusion_core.capture.rig import Camera, CameraRig, save_rig
+from tests.capture.stereo import DEPTH_M, stereo_hand_frames, stereo_rig
 
 W, H = 160, 120
 COLORS = {"left": (220, 40, 40), "right": (40, 220, 40), "top": (40, 40, 220)}
@@ -189,17 +190,8 @@ def test_a_recording_reads_back_and_processes_like_videos(tmp_path: Path, capsys
     hand 160 px apart in the two images: depth f B / d = 3.0 m), then run process-demo
     on the recording with MediaPipe: the rig comes from the file, the views sync by
     their capture times."""
-    from bench.mediapipe import drawn_hand
-
-    f, baseline, disparity = 600.0, 0.8, 160.0
-    cams = []
-    for name, x in (("c0", -baseline / 2), ("c1", baseline / 2)):
-        T = np.eye(4)
-        T[0, 3] = x
-        cams.append(Camera(name, 640, 480, [[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]], np.zeros(5), T))
-    rig = CameraRig(tuple(cams))
-    views = {name: [drawn_hand(scale=0.7, center=(320 + shift + 2 * i, 300))[0] for i in range(12)]
-             for name, shift in (("c0", disparity / 2), ("c1", -disparity / 2))}  # drawn ahead: cheap reads
+    rig = stereo_rig()
+    views = stereo_hand_frames(12)  # drawn ahead: cheap reads
     sources = [FakeCamera(name, 15, size=(640, 480), device_clock=True, draw=lambda i, im=images: im[i % len(im)])
                for name, images in views.items()]
     report = record(sources, tmp_path / "rec.mcap", 0.6, rig=rig)
@@ -221,7 +213,7 @@ def test_a_recording_reads_back_and_processes_like_videos(tmp_path: Path, capsys
 
     traj, _ = load_npz(result["hand"])
     depth = traj.keypoints[..., 2][traj.valid]
-    assert np.median(depth) == pytest.approx(f * baseline / disparity, rel=0.03)
+    assert np.median(depth) == pytest.approx(DEPTH_M, rel=0.03)
 
     (tmp_path / "junk.mcap").write_bytes(b"not mcap")
     assert main(["process-demo", "--recording", str(tmp_path / "junk.mcap"), "--out", str(tmp_path / "o2")]) == 2

@@ -17,6 +17,7 @@ import pytest  # noqa: E402
 from app.cli import main  # noqa: E402
 from demodiffusion_core.capture.keypoints2d import load_keypoints2d, save_keypoints2d  # noqa: E402
 from demodiffusion_core.capture.process import ProcessConfig, process_demo  # noqa: E402
+from tests.capture.stereo import DEPTH_M, stereo_hand_frames, stereo_rig  # noqa: E402
 from demodiffusion_core.capture.rig import CameraRig, save_rig  # noqa: E402
 from demodiffusion_core.capture.synthetic_views import ViewCorruption, synthetic_views  # noqa: E402
 from demodiffusion_core.capture.video import SyncError, VideoError  # noqa: E402
@@ -221,22 +222,12 @@ def test_cli_process_demo_writes_hand_and_report(world, videos, tmp_path: Path, 
 def test_cli_process_demo_with_mediapipe_on_a_drawn_stereo_pair(tmp_path: Path, capsys) -> None:
     """MediaPipe end to end: two parallel cameras 0.8 m apart (f = 600 px) film a drawn
     hand at a disparity of 160 px, so the hand lies at depth Z = f B / d = 3.0 m."""
-    from bench.mediapipe import drawn_hand
-    from demodiffusion_core.capture.rig import Camera
-
-    f, baseline, disparity = 600.0, 0.8, 160.0
-    cams = []
-    for name, x in (("c0", -baseline / 2), ("c1", baseline / 2)):
-        T = np.eye(4)
-        T[0, 3] = x
-        cams.append(Camera(name, 640, 480, [[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]], np.zeros(5), T))
-    rig_path = save_rig(CameraRig(tuple(cams)), tmp_path / "rig.json")
+    rig_path = save_rig(stereo_rig(), tmp_path / "rig.json")
     argv = ["process-demo", "--rig", str(rig_path), "--out", str(tmp_path / "out"), "--no-filter", "--json"]
-    for name, shift in (("c0", disparity / 2), ("c1", -disparity / 2)):
+    for name, images in stereo_hand_frames(6, drift_px=3.0).items():
         path = tmp_path / f"{name}.avi"
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (640, 480))
-        for i in range(6):
-            image, _ = drawn_hand(scale=0.7, center=(320 + shift + 3 * i, 300))
+        for image in images:
             writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         writer.release()
         argv += ["--video", f"{name}={path}"]
@@ -246,8 +237,8 @@ def test_cli_process_demo_with_mediapipe_on_a_drawn_stereo_pair(tmp_path: Path, 
     traj, _ = load_npz(result["hand"])
     assert traj.valid[:, [8, 12, 16, 20]].mean() > 0.9
     depth = traj.keypoints[..., 2][traj.valid]
-    assert np.median(depth) == pytest.approx(f * baseline / disparity, rel=0.03)
-    assert np.all(np.abs(depth - f * baseline / disparity) < 0.1 * f * baseline / disparity)
+    assert np.median(depth) == pytest.approx(DEPTH_M, rel=0.03)
+    assert np.all(np.abs(depth - DEPTH_M) < 0.1 * DEPTH_M)
     assert result["reprojection_error_px"]["median"] < 3.0
 
 

@@ -31,9 +31,6 @@ from demodiffusion_core.logs.rollout_log import (
     log_path_for,
     read_rollout_log,
 )
-from demodiffusion_core.policy.checkpoint import load_policy
-from demodiffusion_core.policy.config import get_config
-from demodiffusion_core.policy.train import train
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.robot.model import PandaModel, panda_urdf_path
 from demodiffusion_core.rollout import ExecutorConfig, execute
@@ -43,7 +40,7 @@ from demodiffusion_core.sim.task import TaskEnv
 from demodiffusion_core.sim.tasks import make_task
 from demodiffusion_core.types import RetargetParams
 from demodiffusion_core.version import code_version
-from tests.policy.conftest import HashingEncoder, write_dataset
+from tests.policy.conftest import train_tiny_policy
 
 FRAMES = 24  # demo frames kept: 23 control steps, re-plans at frames 0, 8, 16
 IMAGE_EVERY = 4
@@ -70,14 +67,7 @@ def bear(solver):
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
-    import torch
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("policy")
-    train(get_config("tiny").with_(train_steps=20), write_dataset(root / "d"), root / "p.ckpt", encoder=HashingEncoder())
-    policy, _ = load_policy(root / "p.ckpt")
-    policy._encoder = HashingEncoder()  # the task prompts are not in this toy policy's cache
-    return root / "p.ckpt", policy
+    return train_tiny_policy(tmp_path_factory.mktemp("policy"))
 
 
 @pytest.fixture(scope="module")

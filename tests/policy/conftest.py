@@ -27,6 +27,23 @@ class HashingEncoder:
         return np.asarray(out, dtype=np.float32).reshape(-1, EMBED_DIM)
 
 
+def train_tiny_policy(root: Path):
+    """A 20-step tiny policy trained on the toy dataset under `root` (fast; its outputs
+    are arbitrary): (checkpoint path, policy with the hashing prompt encoder)."""
+    import torch
+
+    from demodiffusion_core.policy.checkpoint import load_policy
+    from demodiffusion_core.policy.config import get_config
+    from demodiffusion_core.policy.train import train
+
+    torch.set_num_threads(1)
+    ckpt = root / "tiny.ckpt"
+    train(get_config("tiny").with_(train_steps=20), write_dataset(root / "dataset"), ckpt, encoder=HashingEncoder())
+    policy, _ = load_policy(ckpt)
+    policy._encoder = HashingEncoder()  # the task prompts are not in this toy policy's cache
+    return ckpt, policy
+
+
 def write_dataset(root: Path, episodes: int = 6, steps: int = 30, seed: int = 0) -> Path:
     rng = np.random.default_rng(seed)
     (root / "episodes").mkdir(parents=True)

@@ -7,28 +7,15 @@ import json
 import numpy as np
 import pytest
 
-from bench.mediapipe import drawn_hand
 from demodiffusion_core.capture.live import CameraError
-from demodiffusion_core.capture.rig import Camera, CameraRig
+from demodiffusion_core.capture.rig import CameraRig
 from server.service import ServiceConfig, StudioService
+from tests.capture.stereo import DEPTH_M, stereo_hand_frames, stereo_rig
 from tests.capture.test_live import FakeCamera
 from tests.server.conftest import snapshot
 
-F, BASELINE, DISPARITY = 600.0, 0.8, 160.0  # depth f B / d = 3.0 m
-
-
-def _stereo_rig() -> CameraRig:
-    cams = []
-    for name, x in (("c0", -BASELINE / 2), ("c1", BASELINE / 2)):
-        T = np.eye(4)
-        T[0, 3] = x
-        cams.append(Camera(name, 640, 480, [[F, 0, 319.5], [0, F, 239.5], [0, 0, 1]], np.zeros(5), T))
-    return CameraRig(tuple(cams))
-
-
 def _fake_cameras(rig: CameraRig) -> list[FakeCamera]:
-    images = {name: [drawn_hand(scale=0.7, center=(320 + shift + 2 * i, 300))[0] for i in range(8)]
-              for name, shift in (("c0", DISPARITY / 2), ("c1", -DISPARITY / 2))}
+    images = stereo_hand_frames(8)
     return [FakeCamera(name, 15, size=(640, 480), device_clock=True, draw=lambda i, im=images[name]: im[i % len(im)])
             for name in rig.names]
 
@@ -44,7 +31,7 @@ def test_a_recording_from_cameras_becomes_a_demo(tmp_path, tiny_policy) -> None:
                             camera_sources=sources)
     service.start()
     try:
-        rig_id = service.add_rig(json.dumps(_stereo_rig().to_dict()).encode(), "stereo").id
+        rig_id = service.add_rig(json.dumps(stereo_rig().to_dict()).encode(), "stereo").id
         job = service.wait_job(service.record_demo_from_cameras(rig_id, 0.6, "close_laptop").id)
         assert job.state == "succeeded", job.error
         assert all(camera.closed for camera in opened)
@@ -54,7 +41,7 @@ def test_a_recording_from_cameras_becomes_a_demo(tmp_path, tiny_policy) -> None:
         assert (folder / "recording.mcap").is_file() and (folder / "rig.json").is_file()
         data = service.demo_data(info.id)
         depth = np.asarray(data.hand.keypoints)[..., 2][np.asarray(data.hand.valid)]
-        assert np.median(depth) == pytest.approx(F * BASELINE / DISPARITY, rel=0.03)
+        assert np.median(depth) == pytest.approx(DEPTH_M, rel=0.03)
     finally:
         service.close()
 
@@ -64,7 +51,7 @@ def test_no_cameras_is_refused_at_once_and_nothing_is_stored(make_service, monke
 
     monkeypatch.setattr(live, "list_cameras", lambda *a, **k: [])  # whatever this machine has
     service = make_service()
-    rig_id = service.add_rig(json.dumps(_stereo_rig().to_dict()).encode(), "stereo").id
+    rig_id = service.add_rig(json.dumps(stereo_rig().to_dict()).encode(), "stereo").id
     before = snapshot(service.storage.data_dir)
     with pytest.raises(CameraError, match="no cameras found"):
         service.record_demo_from_cameras(rig_id, 1.0, "close_laptop")
@@ -77,7 +64,7 @@ def test_the_record_route_says_when_no_cameras_are_connected(client, service, mo
     import demodiffusion_core.capture.live as live
 
     monkeypatch.setattr(live, "list_cameras", lambda *a, **k: [])
-    rig_id = service.add_rig(json.dumps(_stereo_rig().to_dict()).encode(), "stereo").id
+    rig_id = service.add_rig(json.dumps(stereo_rig().to_dict()).encode(), "stereo").id
     r = client.post("/api/demos/record", json={"rig_id": rig_id, "seconds": 2, "task": "close_laptop"})
     assert r.status_code == 422 and "no cameras found" in r.json()["detail"]
     r = client.post("/api/demos/record", json={"rig_id": rig_id, "seconds": 0, "task": "close_laptop"})
