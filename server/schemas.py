@@ -197,6 +197,8 @@ class Preview(_Model):
     retargeted_gripper: list[float] = Field(description="(T,) closing in [0, 1]")
     refined_gripper: list[float] = Field(description="(T,) closing in [0, 1]")
     chunks: int
+    denoising_steps: int = Field(description="n = round(S k): denoising steps run (the paper's s*)")
+    inference_steps: int = Field(description="S, the policy's denoising steps")
     seconds: float = Field(description="wall time of the refinement call")
     cached: bool = Field(default=False, description="True when the same preview (demo version, k, seed) was reused")
     policy_samples: list[list[list[float]]] = Field(default_factory=list)

@@ -10,6 +10,7 @@ choice (the `studio` command sets it).
 """
 from __future__ import annotations
 
+import logging
 import shutil
 import threading
 from collections import OrderedDict
@@ -26,6 +27,7 @@ from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.hand.io import load_npz, load_release_npy, save_npz
 from demodiffusion_core.policy.policy import DiffusionPolicy
+from demodiffusion_core.policy.schedules import steps_for_noise_level
 from demodiffusion_core.preview import PreviewPlan, plan_preview
 from demodiffusion_core.preview import preview as run_preview
 from demodiffusion_core.robot.ik import IKSolver
@@ -33,6 +35,7 @@ from demodiffusion_core.rollout import METHODS, ExecutorConfig
 from demodiffusion_core.types import HandTrajectory, RetargetParams
 from server.errors import Cancelled, NotFoundError, PayloadTooLargeError
 from server.jobs import JobContext, JobRunner
+from server.prefetch import PreviewPrefetcher
 from server.schemas import (
     DemoData,
     DemoEdits,
@@ -72,6 +75,7 @@ class ServiceConfig:
     frame_every: `rollout_frame` is refreshed every this many steps.
     viser_port: port of the viser UI beside the API, if one runs (shown by /api/health
         so the landing page links to it).
+    prefetch_previews: compute the other noise levels of a previewed demo in idle time.
     """
 
     data_dir: Path = Path("recordings")
@@ -82,6 +86,7 @@ class ServiceConfig:
     image_every: int = 4
     frame_every: int = 4
     viser_port: int | None = None
+    prefetch_previews: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +178,9 @@ class StudioService:
         # value already seen redraws at once instead of re-running the policy (~25 ms per
         # denoising step for a 282-frame demo on one core).
         self._previews = _LRU(256)
+        self._compute_lock = threading.Lock()
+        self._prefetcher = PreviewPrefetcher(lambda target, n: self._preview_level(target[0], n, target[1]),
+                                             self._prefetch_failed)
         self._frames = _LRU(8)
         self._version: str | None = None
         self._started = False
@@ -196,6 +204,7 @@ class StudioService:
 
     def close(self) -> None:
         """Cancel running jobs, stop the workers, close the index."""
+        self._prefetcher.close()
         if self._started:
             self.jobs.stop()
             self._started = False
@@ -458,29 +467,73 @@ class StudioService:
 
     def preview(self, demo_id: str, method: str = "demodiffusion", noise_level: float = 0.3, seed: int = 0) -> Preview:
         """Retargeted vs refined TCP paths of the demo in its scene (see core `preview`).
-        method "kinematic" forces k = 0, "policy" k = 1."""
+        method "kinematic" forces k = 0, "policy" k = 1. A preview depends on k only
+        through n = round(S k) denoising steps, so it is reused per (demo version, n,
+        seed); `prefetch_previews` fills the other levels in idle time."""
         if method not in METHODS:
             raise ValidationError(f"method: {method!r}, expected one of {', '.join(METHODS)}")
         k = check_unit_interval("noise_level", noise_level)
         k = {"kinematic": 0.0, "policy": 1.0}.get(method, k)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValidationError(f"seed: {seed!r}, expected a non-negative integer")
+        self._prefetcher.touch()
+        policy, _, _ = self._get_policy()
+        preview, cached = self._preview_level(demo_id, steps_for_noise_level(k, policy.config.inference_steps), seed)
+        return preview.model_copy(deep=True, update={"method": method, "noise_level": k, "cached": cached})
+
+    def prefetch_previews(self, demo_id: str, seed: int = 0, noise_level: float = 0.4) -> int:
+        """Compute, in idle time, the previews of every noise level of this demo and seed,
+        nearest to `noise_level` first; replaces an earlier request. Returns how many
+        levels are queued (those not cached yet)."""
+        self.get_demo(demo_id)
+        if not self.config.prefetch_previews:
+            return 0
+        policy, _, _ = self._get_policy()
+        S = policy.config.inference_steps
+        here = steps_for_noise_level(check_unit_interval("noise_level", noise_level), S)
+        key = self._preview_key(demo_id, seed)
+        levels = [n for n in sorted(range(S + 1), key=lambda n: (abs(n - here), n))
+                  if self._previews.get(key + (n,)) is None]
+        self._prefetcher.request((demo_id, seed), levels)
+        return len(levels)
+
+    def wait_prefetched(self, timeout: float = 120.0) -> bool:
+        """Block until every prefetch asked for is done (benchmarks, tests)."""
+        return self._prefetcher.wait_done(timeout)
+
+    def _preview_key(self, demo_id: str, seed: int) -> tuple:
         info = self.get_demo(demo_id)
-        policy, policy_hash, _ = self._get_policy()
-        key = (demo_id, info.edits.model_dump_json(), policy_hash, method, k, seed)
+        return (demo_id, info.edits.model_dump_json(), self._get_policy()[1], seed)
+
+    def _preview_level(self, demo_id: str, n: int, seed: int) -> tuple[Preview, bool]:
+        """(the preview at n of S denoising steps, whether it came from the cache)."""
+        key = self._preview_key(demo_id, seed) + (n,)
         cached = self._previews.get(key)
         if cached is not None:
-            return cached.model_copy(deep=True, update={"cached": True})
-        plan = self._plan(demo_id, info.edits, policy)
-        result = run_preview(plan, policy, k, seed, solver=self._solver())
+            return cached, True
+        info = self.get_demo(demo_id)
+        policy, _, _ = self._get_policy()
+        S = policy.config.inference_steps
+        with self._compute_lock:  # one policy call at a time: two would thrash the cores
+            cached = self._previews.get(key)
+            if cached is not None:
+                return cached, True
+            plan = self._plan(demo_id, info.edits, policy)
+            result = run_preview(plan, policy, n / S, seed, solver=self._solver())
         preview = Preview(
-            demo_id=demo_id, method=method, noise_level=k, seed=seed,  # type: ignore[arg-type]
-            timestamps=result.timestamps.tolist(), retargeted_tcp=result.retargeted_tcp.tolist(),
+            demo_id=demo_id, method="demodiffusion", noise_level=n / S, seed=seed, denoising_steps=n,
+            inference_steps=S, timestamps=result.timestamps.tolist(), retargeted_tcp=result.retargeted_tcp.tolist(),
             refined_tcp=result.refined_tcp.tolist(), retargeted_gripper=result.retargeted_gripper.tolist(),
             refined_gripper=result.refined_gripper.tolist(), chunks=plan.num_chunks, seconds=result.seconds,
         )
         self._previews.put(key, preview)
-        return preview.model_copy(deep=True)
+        return preview, False
+
+    @staticmethod
+    def _prefetch_failed(exc: BaseException) -> None:
+        """A prefetch of a demo deleted or edited meanwhile fails quietly (nothing asked for it)."""
+        if not isinstance(exc, (NotFoundError, ValidationError)):
+            logging.getLogger(__name__).warning("preview prefetch failed: %s", exc)
 
     # ------------------------------------------------------------------ demo internals
 

@@ -84,13 +84,20 @@ def choose(driver, dropdown, label: str) -> None:
     wait_for(lambda: driver.execute_script(CLICK_OPTION_JS, label), 60, f"option {label!r}", poll=0.5)
 
 
-def click_slider_at(driver, slider, fraction: float) -> None:
-    """Click a viser slider's track at `fraction` of its width (as a user would)."""
+def move_slider_to(driver, slider, value: float) -> None:
+    """Drag a viser slider's thumb to `value` with the mouse, as a user does.
+
+    (A single click on the track stopped registering in headless Chromium once the Demo
+    panel grew; dragging the thumb works, and is what a user scrubbing does.)"""
     from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
 
     track = element(driver, slider)
-    width = track.size["width"]
-    ActionChains(driver).move_to_element_with_offset(track, int((fraction - 0.5) * width), 0).click().perform()
+    driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", track)
+    thumb = track.find_element(By.CSS_SELECTOR, "[role=slider]")
+    dx = int((value - slider.value) / (slider.max - slider.min) * track.size["width"])
+    ActionChains(driver).click_and_hold(thumb).move_by_offset(dx // 2, 0).move_by_offset(dx - dx // 2, 0) \
+        .release().perform()
 
 
 def open_studio(driver, viewer) -> None:
@@ -154,11 +161,21 @@ def test_pick_scrub_execute_in_the_browser(browser_studio) -> None:
     before = viewer.scene.refined_points.copy()
     redraws = viewer.scene.redraws
 
-    # move the s*/S slider: click its track at 80%
-    click_slider_at(driver, viewer.refine.noise, 0.8)
-    wait_for(lambda: abs(viewer.refine.noise.value - 0.8) < 0.05, 10, "the slider value to reach the server")
+    # drag the s*/S slider from 0.4 to 0.8
+    move_slider_to(driver, viewer.refine.noise, 0.8)
+    try:
+        wait_for(lambda: abs(viewer.refine.noise.value - 0.8) < 0.05, 10, "the slider value to reach the server")
+    except AssertionError as exc:
+        shot("slider-not-moved")
+        raise AssertionError(f"{exc}: it is {viewer.refine.noise.value}") from None
     wait_for(lambda: viewer.scene.redraws > redraws, 30, "the refined path to be redrawn")
-    assert viewer.wait_idle(60)
+
+    def drawn_matches_slider() -> bool:  # a drag sends several values; wait for the last one's drawing
+        assert viewer.wait_idle(60)
+        drawn = viewer.ctx.selection.preview
+        return drawn is not None and drawn.noise_level == viewer.refine.noise_level
+
+    wait_for(drawn_matches_slider, 30, "the drawn path to be the slider's last value")
     after = viewer.scene.refined_points
     assert after.shape == before.shape and np.abs(after - before).max() > 1e-3, "the refined path did not change"
     k = viewer.refine.noise_level

@@ -131,3 +131,31 @@ def test_a_repeated_preview_is_reused_and_identical(service, release_bytes) -> N
     service.edit_demo(demo_id, DemoEdits(trim_end=20))  # a new demo version is computed afresh
     edited = service.preview(demo_id, "demodiffusion", 0.4, seed=3)
     assert not edited.cached and len(edited.refined_tcp) == len(first.refined_tcp) - 20
+
+
+def test_levels_are_shared_by_k_and_prefetched_in_idle_time(make_service, release_bytes, tiny_policy) -> None:
+    service = make_service()
+    demo_id = service.import_demo(release_bytes, "closelaptop.npy", "close_laptop").id
+    S = tiny_policy.config.inference_steps
+    a = service.preview(demo_id, "demodiffusion", 0.41, seed=2)
+    b = service.preview(demo_id, "demodiffusion", 0.39, seed=2)  # round(S k) is the same level
+    assert a.denoising_steps == b.denoising_steps == round(0.4 * S) and b.cached
+    assert a.refined_tcp == b.refined_tcp and (a.noise_level, b.noise_level) == (0.41, 0.39)
+    assert service.prefetch_previews(demo_id, seed=2, noise_level=0.4) == S  # every other level, 0..S
+    assert service.wait_prefetched(120)
+    levels = [service.preview(demo_id, "demodiffusion", n / S, seed=2) for n in range(S + 1)]
+    assert all(p.cached for p in levels) and [p.denoising_steps for p in levels] == list(range(S + 1))
+    assert levels[0].refined_tcp == levels[0].retargeted_tcp  # s* = 0 is the retargeted path
+    # a prefetched level is what a direct computation gives
+    fresh = make_service(data_dir=service.storage.data_dir.parent / "fresh")
+    fresh_id = fresh.import_demo(release_bytes, "closelaptop.npy", "close_laptop").id
+    direct = fresh.preview(fresh_id, "demodiffusion", 7 / S, seed=2)
+    assert not direct.cached and direct.refined_tcp == levels[7].refined_tcp
+    assert service.prefetch_previews(demo_id, seed=2) == 0  # nothing left to do
+
+
+def test_prefetch_can_be_switched_off(make_service, release_bytes) -> None:
+    service = make_service(prefetch_previews=False)
+    demo_id = service.import_demo(release_bytes, "closelaptop.npy", "close_laptop").id
+    assert service.prefetch_previews(demo_id) == 0
+    assert not service.preview(demo_id, "demodiffusion", 0.6).cached

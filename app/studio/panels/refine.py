@@ -44,8 +44,9 @@ class RefinePanel:
         with gui.add_folder("Refine"):
             self.method = gui.add_dropdown("Method", METHODS, initial_value="demodiffusion",
                                            hint="kinematic: k = 0 (pure retargeting); policy: k = 1 (the base policy)")
-            self.noise = gui.add_slider("s*/S", min=0.0, max=1.0, step=0.01, initial_value=0.4,
-                                        hint="noise level k: 0 follows the human, 1 is the base policy's prior")
+            self.noise = gui.add_slider("s*/S", min=0.0, max=1.0, step=0.05, initial_value=0.4,
+                                        hint="noise level k = s*/S: 0 follows the human, 1 is the base policy's prior "
+                                             "(the policy runs s* = round(S k) of its S = 20 denoising steps)")
             self.seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
             self.status = gui.add_markdown("Pick a demo to see its refined path.")
             with gui.add_folder("Edits (retargeting)", expand_by_default=False):
@@ -136,8 +137,12 @@ class RefinePanel:
         stats.total.record(done - item.event_time)
         with self.ctx.lock:
             self.ctx.selection.preview = preview
-        self.status.content = (f"k = s*/S = **{preview.noise_level:.2f}** ({preview.method}) · {preview.chunks} chunks"
-                               f" · preview {1e3 * (computed - start):.0f} ms, redraw {1e3 * (done - item.event_time):.0f} ms")
+        source = "cached" if preview.cached else f"preview {1e3 * (computed - start):.0f} ms"
+        self.status.content = (f"k = s*/S = **{preview.noise_level:.2f}** (s* = {preview.denoising_steps} of "
+                               f"{preview.inference_steps}, {preview.method}) · {preview.chunks} chunks"
+                               f" · {source}, redraw {1e3 * (done - item.event_time):.0f} ms")
+        if r.method == "demodiffusion":  # the other levels of this demo and seed, in idle time
+            self.ctx.service.prefetch_previews(r.demo_id, r.seed, r.noise_level)
 
     def _preview_failed(self, item: Submitted[PreviewRequest], exc: BaseException) -> None:
         self.ctx.report(None, "Preview", exc)
