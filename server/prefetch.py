@@ -31,18 +31,17 @@ class PreviewPrefetcher:
     def __init__(self, compute: Compute, report: Report, idle_s: float = 0.3) -> None:
         self._compute, self._report, self._idle_s = compute, report, idle_s
         self._cond = threading.Condition()
-        self._target: Hashable | None = None
-        self._levels: list[int] = []
+        self._levels: list[tuple[Hashable, int]] = []
         self._last_touch = 0.0
         self._closed = False
         self._busy = False
         self._thread = threading.Thread(target=self._run, name="preview-prefetch", daemon=True)
         self._thread.start()
 
-    def request(self, target: Hashable, levels: Sequence[int]) -> None:
-        """Compute these levels of `target` (in this order), replacing any earlier request."""
+    def request(self, items: Sequence[tuple[Hashable, int]]) -> None:
+        """Compute these (target, level) items in this order, replacing any earlier request."""
         with self._cond:
-            self._target, self._levels = target, list(levels)
+            self._levels = list(items)
             self._cond.notify_all()
 
     def touch(self) -> None:
@@ -85,7 +84,7 @@ class PreviewPrefetcher:
                     self._cond.wait(self._idle_s - quiet)
                     continue
                 self._busy = True
-                return self._target, self._levels.pop(0)
+                return self._levels.pop(0)
             return None
 
     def _run(self) -> None:

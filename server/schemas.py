@@ -201,7 +201,10 @@ class Preview(_Model):
     inference_steps: int = Field(description="S, the policy's denoising steps")
     seconds: float = Field(description="wall time of the refinement call")
     cached: bool = Field(default=False, description="True when the same preview (demo version, k, seed) was reused")
-    policy_samples: list[list[list[float]]] = Field(default_factory=list)
+    policy_samples: list[list[list[float]]] = Field(
+        default_factory=list,
+        description="(n, T, 3) base-policy (k = 1) TCP paths of this and the next seeds: the policy's prior, "
+                    "as far as prefetched (empty until then)")
 
 
 class RigInfo(_Model):

@@ -56,6 +56,8 @@ from server.storage import Storage, check_id, now_iso, read_json, write_json
 RELEASE_EXAMPLE = ("closelaptop_righthand_3d_keypoints.npy", "close_laptop")
 #: Marker written once the example demos were created (so they are made on first start only).
 EXAMPLES_MARKER = "examples.json"
+#: Base-policy (k = 1) sample paths in a preview's prior cloud (once prefetched).
+PRIOR_SAMPLES = 5
 #: Longest recording from connected cameras one job makes, seconds.
 MAX_RECORD_SECONDS = 120.0
 #: The policy camera whose latest frame `rollout_frame` returns.
@@ -478,24 +480,34 @@ class StudioService:
             raise ValidationError(f"seed: {seed!r}, expected a non-negative integer")
         self._prefetcher.touch()
         policy, _, _ = self._get_policy()
-        preview, cached = self._preview_level(demo_id, steps_for_noise_level(k, policy.config.inference_steps), seed)
-        return preview.model_copy(deep=True, update={"method": method, "noise_level": k, "cached": cached})
+        S = policy.config.inference_steps
+        preview, cached = self._preview_level(demo_id, steps_for_noise_level(k, S), seed)
+        samples = [p.refined_tcp for s in self._prior_seeds(seed)
+                   if (p := self._previews.get(self._preview_key(demo_id, s) + (S,))) is not None]
+        return preview.model_copy(deep=True, update={"method": method, "noise_level": k, "cached": cached,
+                                                     "policy_samples": samples})
+
+    @staticmethod
+    def _prior_seeds(seed: int) -> list[int]:
+        """Seeds whose base-policy (k = 1) paths make the faint prior cloud of a preview."""
+        return [seed + i for i in range(PRIOR_SAMPLES)]
 
     def prefetch_previews(self, demo_id: str, seed: int = 0, noise_level: float = 0.4) -> int:
         """Compute, in idle time, the previews of every noise level of this demo and seed,
-        nearest to `noise_level` first; replaces an earlier request. Returns how many
-        levels are queued (those not cached yet)."""
+        nearest to `noise_level` first, then the base-policy paths of the next seeds (the
+        prior cloud, `Preview.policy_samples`); replaces an earlier request. Returns how
+        many are queued (those not cached yet)."""
         self.get_demo(demo_id)
         if not self.config.prefetch_previews:
             return 0
         policy, _, _ = self._get_policy()
         S = policy.config.inference_steps
         here = steps_for_noise_level(check_unit_interval("noise_level", noise_level), S)
-        key = self._preview_key(demo_id, seed)
-        levels = [n for n in sorted(range(S + 1), key=lambda n: (abs(n - here), n))
-                  if self._previews.get(key + (n,)) is None]
-        self._prefetcher.request((demo_id, seed), levels)
-        return len(levels)
+        items = [((demo_id, seed), n) for n in sorted(range(S + 1), key=lambda n: (abs(n - here), n))]
+        items += [((demo_id, s), S) for s in self._prior_seeds(seed)[1:]]  # the prior cloud, last
+        items = [(t, n) for t, n in items if self._previews.get(self._preview_key(t[0], t[1]) + (n,)) is None]
+        self._prefetcher.request(items)
+        return len(items)
 
     def wait_prefetched(self, timeout: float = 120.0) -> bool:
         """Block until every prefetch asked for is done (benchmarks, tests)."""

@@ -17,9 +17,9 @@ def test_levels_run_in_order_and_a_newer_request_replaces_the_rest() -> None:
 
     p = PreviewPrefetcher(compute, errors.append, idle_s=0.0)
     try:
-        p.request("a", [1, 2, 3])
+        p.request([("a", 1), ("a", 2), ("a", 3)])
         time.sleep(0.05)
-        p.request("b", [5, 4])
+        p.request([("b", 5), ("b", 4)])
         gate.set()
         assert p.wait_done(5)
         assert done == [("a", 1), ("b", 5), ("b", 4)] and not errors
@@ -33,7 +33,7 @@ def test_it_waits_for_idle_time_after_an_interactive_preview() -> None:
     try:
         p.touch()
         touched = time.monotonic()
-        p.request("a", [1])
+        p.request([("a", 1)])
         assert p.wait_done(5)
         assert started[0] - touched >= 0.29
     finally:
@@ -50,7 +50,7 @@ def test_a_failing_level_is_reported_and_the_thread_goes_on() -> None:
 
     p = PreviewPrefetcher(compute, errors.append, idle_s=0.0)
     try:
-        p.request("a", [1, 2])
+        p.request([("a", 1), ("a", 2)])
         assert p.wait_done(5)
         assert done == [2] and len(errors) == 1 and "demo deleted" in str(errors[0])
         assert p.pending() == 0

@@ -141,7 +141,9 @@ def test_levels_are_shared_by_k_and_prefetched_in_idle_time(make_service, releas
     b = service.preview(demo_id, "demodiffusion", 0.39, seed=2)  # round(S k) is the same level
     assert a.denoising_steps == b.denoising_steps == round(0.4 * S) and b.cached
     assert a.refined_tcp == b.refined_tcp and (a.noise_level, b.noise_level) == (0.41, 0.39)
-    assert service.prefetch_previews(demo_id, seed=2, noise_level=0.4) == S  # every other level, 0..S
+    assert not a.policy_samples  # the prior cloud comes with prefetching
+    # every other level 0..S, then the base policy (k = 1) for the prior cloud's next 4 seeds
+    assert service.prefetch_previews(demo_id, seed=2, noise_level=0.4) == S + 4
     assert service.wait_prefetched(120)
     levels = [service.preview(demo_id, "demodiffusion", n / S, seed=2) for n in range(S + 1)]
     assert all(p.cached for p in levels) and [p.denoising_steps for p in levels] == list(range(S + 1))
@@ -152,6 +154,9 @@ def test_levels_are_shared_by_k_and_prefetched_in_idle_time(make_service, releas
     direct = fresh.preview(fresh_id, "demodiffusion", 7 / S, seed=2)
     assert not direct.cached and direct.refined_tcp == levels[7].refined_tcp
     assert service.prefetch_previews(demo_id, seed=2) == 0  # nothing left to do
+    cloud = service.preview(demo_id, "demodiffusion", 0.3, seed=2).policy_samples
+    assert len(cloud) == 5 and cloud[0] == levels[S].refined_tcp
+    assert cloud[1] == service.preview(demo_id, "policy", seed=3).refined_tcp  # seed 3's base-policy path
 
 
 def test_prefetch_can_be_switched_off(make_service, release_bytes) -> None:
