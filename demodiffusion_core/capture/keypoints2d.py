@@ -12,9 +12,7 @@ and their confidence 0, so that the two arrays never disagree.
 """
 from __future__ import annotations
 
-import io
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +21,7 @@ import numpy as np
 from demodiffusion_core.atomic import save_npz_atomic
 from demodiffusion_core.checks import as_array, check_timestamps
 from demodiffusion_core.errors import DemoFormatError, ValidationError
+from demodiffusion_core.npz import open_npz
 from demodiffusion_core.types import NUM_KEYPOINTS
 
 KP2D_KEYS = ("cameras", "points", "confidence")
@@ -114,22 +113,7 @@ def load_keypoints2d(source: str | os.PathLike | bytes, *, label: str | None = N
         DemoFormatError: not an .npz, a key missing, or an array of the wrong shape/type.
     """
     label = label or ("keypoints2d upload" if isinstance(source, (bytes, bytearray)) else str(source))
-    try:
-        data = np.load(io.BytesIO(bytes(source)) if isinstance(source, (bytes, bytearray)) else source,
-                       allow_pickle=False)
-    except FileNotFoundError as exc:
-        raise DemoFormatError(f"{label}: no such file") from exc
-    except IsADirectoryError as exc:
-        raise DemoFormatError(f"{label}: is a folder, expected a kp2d .npz file") from exc
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise DemoFormatError(f"{label}: not a readable .npz file ({exc}); expected keys {', '.join(KP2D_KEYS)}") from exc
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise DemoFormatError(f"{label}: a plain .npy array, expected an .npz archive with keys {', '.join(KP2D_KEYS)}")
-    with data:
-        missing = [k for k in KP2D_KEYS if k not in data.files]
-        if missing:
-            raise DemoFormatError(f"{label}: missing key(s) {', '.join(missing)}; expected {', '.join(KP2D_KEYS)} "
-                                  "[, timestamps]")
+    with open_npz(source, label, KP2D_KEYS, " [, timestamps]") as data:
         try:
             cameras = data["cameras"]
         except ValueError as exc:  # an object array needs pickle, which we refuse

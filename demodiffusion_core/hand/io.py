@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from demodiffusion_core.atomic import save_npz_atomic
 from demodiffusion_core.errors import DemoFormatError, ValidationError
+from demodiffusion_core.npz import open_npz
 from demodiffusion_core.types import NUM_KEYPOINTS, HandTrajectory
 
 #: Rate of the release's replay: one keypoint frame per 15 Hz DROID control step.
@@ -132,18 +132,7 @@ def save_npz(traj: HandTrajectory, path: str | os.PathLike) -> Path:
 def load_npz(source: str | os.PathLike | bytes, *, label: str | None = None) -> tuple[HandTrajectory, LoadReport]:
     """Read our `.npz` format (a path or the file's bytes)."""
     label = label or ("upload" if isinstance(source, bytes) else str(source))
-    try:
-        data = np.load(io.BytesIO(source) if isinstance(source, bytes) else source, allow_pickle=False)
-    except FileNotFoundError as exc:
-        raise DemoFormatError(f"{label}: no such file") from exc
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise DemoFormatError(f"{label}: not a readable .npz file ({exc})") from exc
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise DemoFormatError(f"{label}: a plain .npy array, expected an .npz archive with keys {', '.join(NPZ_KEYS)}")
-    with data:
-        missing = [k for k in NPZ_KEYS if k not in data.files]
-        if missing:
-            raise DemoFormatError(f"{label}: missing key(s) {', '.join(missing)}; expected {', '.join(NPZ_KEYS)}")
+    with open_npz(source, label, NPZ_KEYS) as data:
         kp = data["keypoints"]
         if kp.ndim != 3 or kp.shape[1:] != (NUM_KEYPOINTS, 3):
             raise DemoFormatError(f"{label}: keypoints shape {kp.shape}, expected (T, {NUM_KEYPOINTS}, 3)")
