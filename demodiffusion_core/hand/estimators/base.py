@@ -16,8 +16,9 @@ Two kinds of estimator:
 from __future__ import annotations
 
 import abc
+import contextlib
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
+from typing import Callable, ContextManager, Iterable, Sequence
 
 import numpy as np
 
@@ -187,11 +188,19 @@ class HandEstimator(abc.ABC):
 
 
 class FrameHandEstimator(HandEstimator):
-    """An estimator that looks at each frame's pixels independently."""
+    """An estimator that looks at each frame's pixels.
+
+    `estimate_video` runs `video_session()`'s detector over the view's frames, which must
+    all have one size; by default that is `estimate` itself (every frame alone).
+    """
 
     @abc.abstractmethod
     def estimate(self, frame_rgb: np.ndarray) -> HandDetection | None:
         """The hand in one (H, W, 3) uint8 RGB image, or None when there is none."""
+
+    def video_session(self) -> ContextManager[Callable[[np.ndarray], HandDetection | None]]:
+        """A detector for the consecutive frames of one view (one that may track)."""
+        return contextlib.nullcontext(self.estimate)
 
     def estimate_video(
         self,
@@ -201,10 +210,19 @@ class FrameHandEstimator(HandEstimator):
         view: str | None = None,
     ) -> ViewKeypoints:
         detections = []
-        for i, frame in enumerate(frames):
-            detections.append(self.estimate(check_frame(frame, f"frame {i}")))
-            if progress is not None:
-                progress(i + 1)
+        with self.video_session() as detect:
+            size = None
+            for i, frame in enumerate(frames):
+                frame = check_frame(frame, f"{view or 'view'} frame {i}")
+                if size is None:
+                    size = frame.shape
+                elif frame.shape != size:
+                    raise ValidationError(
+                        f"{view or 'view'} frame {i}: shape {frame.shape}, expected {size} like the frames before"
+                    )
+                detections.append(detect(frame))
+                if progress is not None:
+                    progress(i + 1)
         return ViewKeypoints.from_detections(detections)
 
 

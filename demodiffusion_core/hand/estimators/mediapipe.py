@@ -23,17 +23,16 @@ score is kept; with `hand=None` the best-scoring hand of either side.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from demodiffusion_core.errors import DemoDiffusionError, ValidationError
 from demodiffusion_core.hand.estimators.base import (
     FrameHandEstimator,
-    FrameProgress,
     HandDetection,
-    ViewKeypoints,
     check_frame,
     check_handedness,
 )
@@ -190,30 +189,8 @@ class MediaPipeEstimator(FrameHandEstimator):
             self._static = self._graph(static=True)
         return self._detect(self._static, frame)
 
-    def estimate_video(
-        self,
-        frames: Iterable[np.ndarray | None],
-        progress: FrameProgress | None = None,
-        *,
-        view: str | None = None,
-    ) -> ViewKeypoints:
-        detections = []
+    @contextlib.contextmanager
+    def video_session(self):
+        """A fresh tracking graph for one view (video mode)."""
         with self._graph(static=False) as graph:
-            size = None
-            for i, frame in enumerate(frames):
-                frame = check_frame(frame, f"{view or 'view'} frame {i}")
-                if size is None:
-                    size = frame.shape
-                elif frame.shape != size:
-                    raise ValidationError(
-                        f"{view or 'view'} frame {i}: shape {frame.shape}, expected {size} like the frames before"
-                    )
-                detections.append(self._detect(graph, frame))
-                if progress is not None:
-                    progress(i + 1)
-        return ViewKeypoints.from_detections(detections)
-
-    def close(self) -> None:
-        if self._static is not None:
-            self._static.close()
-            self._static = None
+            yield lambda frame: self._detect(graph, frame)
