@@ -41,3 +41,20 @@ def shared_demo_path() -> Path:
 @pytest.fixture(scope="session")
 def bundled_demo_path() -> Path:
     return BUNDLED_DEMO
+
+
+def clean_human_demo(task_name: str, solver=None):  # noqa: ANN001, ANN201
+    """(task, human, robot demo): the task's synthetic human with perfect capture (seed 0),
+    retargeted with the tool offset that recovers its grasp point."""
+    import numpy as np
+
+    from demodiffusion_core.demo import retarget_to_robot
+    from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
+    from demodiffusion_core.sim.tasks import make_task
+    from demodiffusion_core.types import RetargetParams
+
+    task = make_task(task_name)
+    params = HumanDemoParams().clean()
+    human = synthesize_demo(task, params, np.random.default_rng(0))
+    demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))), solver)
+    return task, human, demo

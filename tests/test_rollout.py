@@ -8,10 +8,9 @@ from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.rollout import ExecutorConfig, execute
-from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
 from demodiffusion_core.sim.task import TaskEnv
-from demodiffusion_core.sim.tasks import make_task
 from demodiffusion_core.types import RetargetParams
+from tests.conftest import clean_human_demo
 from tests.policy.conftest import train_tiny_policy
 
 
@@ -22,11 +21,7 @@ def solver() -> IKSolver:
 
 @pytest.fixture(scope="module")
 def bear(solver):
-    task = make_task("pick_bear")
-    params = HumanDemoParams().clean()
-    human = synthesize_demo(task, params, np.random.default_rng(0))
-    demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))), solver)
-    return task, human, demo
+    return clean_human_demo("pick_bear", solver)
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,6 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.logs.mcap_io import McapLogError, McapLogWriter, read_mcap
 from demodiffusion_core.logs.rollout_log import (
@@ -34,12 +33,10 @@ from demodiffusion_core.logs.rollout_log import (
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.robot.model import PandaModel, panda_urdf_path
 from demodiffusion_core.rollout import ExecutorConfig, execute
-from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
 from demodiffusion_core.sim.scene import POLICY_CAMERAS
 from demodiffusion_core.sim.task import TaskEnv
-from demodiffusion_core.sim.tasks import make_task
-from demodiffusion_core.types import RetargetParams
 from demodiffusion_core.version import code_version
+from tests.conftest import clean_human_demo
 from tests.policy.conftest import train_tiny_policy
 
 FRAMES = 24  # demo frames kept: 23 control steps, re-plans at frames 0, 8, 16
@@ -54,10 +51,7 @@ def solver() -> IKSolver:
 
 @pytest.fixture(scope="module")
 def bear(solver):
-    task = make_task("pick_bear")
-    params = HumanDemoParams().clean()
-    human = synthesize_demo(task, params, np.random.default_rng(0))
-    demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))), solver)
+    task, human, demo = clean_human_demo("pick_bear", solver)
     r = demo.retargeted
     short = dataclasses.replace(demo, retargeted=dataclasses.replace(
         r, tcp_poses=r.tcp_poses[:FRAMES], opening=r.opening[:FRAMES], closed=r.closed[:FRAMES],
