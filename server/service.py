@@ -481,9 +481,10 @@ class StudioService:
         self._prefetcher.touch()
         policy, _, _ = self._get_policy()
         S = policy.config.inference_steps
-        preview, cached = self._preview_level(demo_id, steps_for_noise_level(k, S), seed)
+        version = self._preview_version(demo_id)
+        preview, cached = self._preview_level(demo_id, steps_for_noise_level(k, S), seed, version)
         samples = [p.refined_tcp for s in self._prior_seeds(seed)
-                   if (p := self._previews.get(self._preview_key(demo_id, s) + (S,))) is not None]
+                   if (p := self._previews.get(version + (s, S))) is not None]
         return preview.model_copy(deep=True, update={"method": method, "noise_level": k, "cached": cached,
                                                      "policy_samples": samples})
 
@@ -497,7 +498,7 @@ class StudioService:
         nearest to `noise_level` first, then the base-policy paths of the next seeds (the
         prior cloud, `Preview.policy_samples`); replaces an earlier request. Returns how
         many are queued (those not cached yet)."""
-        self.get_demo(demo_id)
+        version = self._preview_version(demo_id)
         if not self.config.prefetch_previews:
             return 0
         policy, _, _ = self._get_policy()
@@ -505,7 +506,7 @@ class StudioService:
         here = steps_for_noise_level(check_unit_interval("noise_level", noise_level), S)
         items = [((demo_id, seed), n) for n in sorted(range(S + 1), key=lambda n: (abs(n - here), n))]
         items += [((demo_id, s), S) for s in self._prior_seeds(seed)[1:]]  # the prior cloud, last
-        items = [(t, n) for t, n in items if self._previews.get(self._preview_key(t[0], t[1]) + (n,)) is None]
+        items = [((d, s), n) for (d, s), n in items if self._previews.get(version + (s, n)) is None]
         self._prefetcher.request(items)
         return len(items)
 
@@ -513,24 +514,26 @@ class StudioService:
         """Block until every prefetch asked for is done (benchmarks, tests)."""
         return self._prefetcher.wait_done(timeout)
 
-    def _preview_key(self, demo_id: str, seed: int) -> tuple:
-        info = self.get_demo(demo_id)
-        return (demo_id, info.edits.model_dump_json(), self._get_policy()[1], seed)
+    def _preview_version(self, demo_id: str) -> tuple:
+        """(demo id, its edits, policy hash): what a demo's previews are cached under,
+        followed by (seed, n)."""
+        return (demo_id, self.get_demo(demo_id).edits.model_dump_json(), self._get_policy()[1])
 
-    def _preview_level(self, demo_id: str, n: int, seed: int) -> tuple[Preview, bool]:
+    def _preview_level(self, demo_id: str, n: int, seed: int, version: tuple | None = None) -> tuple[Preview, bool]:
         """(the preview at n of S denoising steps, whether it came from the cache)."""
-        key = self._preview_key(demo_id, seed) + (n,)
+        version = version or self._preview_version(demo_id)
+        key = version + (seed, n)
         cached = self._previews.get(key)
         if cached is not None:
             return cached, True
-        info = self.get_demo(demo_id)
+        edits = DemoEdits.model_validate_json(version[1])
         policy, _, _ = self._get_policy()
         S = policy.config.inference_steps
         with self._compute_lock:  # one policy call at a time: two would thrash the cores
             cached = self._previews.get(key)
             if cached is not None:
                 return cached, True
-            plan = self._plan(demo_id, info.edits, policy)
+            plan = self._plan(demo_id, edits, policy)
             result = run_preview(plan, policy, n / S, seed, solver=self._solver())
         preview = Preview(
             demo_id=demo_id, method="demodiffusion", noise_level=n / S, seed=seed, denoising_steps=n,
