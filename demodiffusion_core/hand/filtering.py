@@ -1,7 +1,8 @@
 """Temporal filtering of keypoints and handling of gaps (invalid keypoints).
 
-- `reject_outliers` marks keypoints that jump away from their running median as
-  invalid (the real release demo has single-frame triangulation glitches of 6-8 cm).
+- `reject_outliers` marks keypoints that jump away from their running trend median
+  (`trend_median`: neighbours carried along the window's median velocity) as invalid
+  (the real release demo has single-frame triangulation glitches of 6-8 cm).
 - `fill_gaps` interpolates short runs of invalid keypoints linearly and reports every
   run; long runs stay invalid. Nothing is ever filled with zeros.
 - `ema` is the authors' exponential moving average (alpha 0.1), kept for fidelity. It
@@ -89,23 +90,52 @@ def fill_gaps(traj: HandTrajectory, max_gap_frames: int) -> tuple[HandTrajectory
     return traj.replace(keypoints=kp, valid=valid, confidence=conf), GapReport(tuple(gaps))
 
 
+def trend_median(window_points: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The robust estimate of a keypoint at the frame a window is anchored on.
+
+    Each neighbour x_{t+s} is carried to frame t along the window's robust velocity v
+    (the median of its frame-to-frame differences): x_{t+s} - s v; the median of those
+    is the estimate. On steady motion every neighbour lands on x_t, so a window that
+    sees one side only (the ends of a trajectory, or a live filter that has only the
+    past) does not lag behind the hand; a glitch moves neither the median difference
+    nor the median itself.
+
+    Args:
+        window_points: (..., W) samples of one coordinate at frames t + offsets
+            (NaN where invalid), last axis ordered like `offsets`.
+        offsets: (W,) increasing frame offsets s relative to t (integers).
+
+    Returns:
+        (...,) the estimate (NaN where fewer than one valid sample).
+    """
+    offsets = np.asarray(offsets, dtype=np.float64)
+    steps = np.diff(window_points, axis=-1) / np.diff(offsets)
+    with warnings.catch_warnings():  # all-NaN windows (long gaps) give NaN, as wanted
+        warnings.simplefilter("ignore", RuntimeWarning)
+        velocity = np.nanmedian(steps, axis=-1)
+        velocity = np.where(np.isfinite(velocity), velocity, 0.0)
+        return np.nanmedian(window_points - offsets * velocity[..., None], axis=-1)
+
+
 def reject_outliers(
     traj: HandTrajectory, threshold_m: float, window: int = 15
 ) -> tuple[HandTrajectory, np.ndarray]:
-    """Mark keypoints farther than `threshold_m` from their running median invalid.
+    """Mark keypoints farther than `threshold_m` from their running trend median invalid.
 
     Args:
         traj: the trajectory.
-        threshold_m: distance in metres from the median over `window` frames (centred)
-            beyond which a keypoint is an outlier; 0 disables the check.
-        window: odd number of frames of the running median.
+        threshold_m: distance in metres from the window's robust estimate (centred
+            window, `trend_median`) beyond which a keypoint is an outlier; 0 disables.
+        window: odd number of frames of the running window.
 
     Returns:
         The trajectory with outliers invalid, and the (T, 21) bool mask of outliers.
 
-    In the first and last half-window the median sees one side only, so a hand that
-    moves faster than about threshold / (window / 2) frames there may be flagged; the
-    retargeting then holds the nearest good pose for those frames.
+    In the first and last half-window the window sees one side only. A plain median
+    there lags the hand by up to half a window: a hand moving at 0.13 m/s (well below
+    a person's pace) had its first two and last frames rejected, and the robot started
+    18 mm off. The trend median carries every neighbour along the window's median
+    velocity, so steady motion at the ends passes and a glitch still stands out.
     """
     if threshold_m < 0 or window < 1 or window % 2 == 0:
         raise ValidationError(f"outlier threshold {threshold_m} m / window {window}: expected >= 0 and an odd window")
@@ -113,14 +143,12 @@ def reject_outliers(
     if threshold_m == 0 or traj.num_frames < window:
         return traj, outliers
     half = window // 2
-    # NaN padding: at the ends the median uses real neighbours only (edge padding would
+    # NaN padding: at the ends the estimate uses real neighbours only (edge padding would
     # let a glitch on the first frame outvote them).
     padded = np.pad(traj.keypoints, ((half, half), (0, 0), (0, 0)), mode="constant", constant_values=np.nan)
     windows = np.lib.stride_tricks.sliding_window_view(padded, window, axis=0)  # (T, 21, 3, window)
-    with warnings.catch_warnings():  # all-NaN windows (long gaps) give NaN, as wanted
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median = np.nanmedian(windows, axis=-1)
-    distance = np.linalg.norm(traj.keypoints - median, axis=-1)
+    estimate = trend_median(windows, np.arange(-half, half + 1))
+    distance = np.linalg.norm(traj.keypoints - estimate, axis=-1)
     outliers = traj.valid & (distance > threshold_m)
     if not outliers.any():
         return traj, outliers

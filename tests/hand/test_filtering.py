@@ -18,7 +18,7 @@ from demodiffusion_core.hand.filtering import (
     zero_phase,
 )
 from demodiffusion_core.hand.io import load_release_npy
-from demodiffusion_core.types import HandTrajectory
+from demodiffusion_core.types import HandTrajectory, RetargetParams
 
 RATE = 15.0
 
@@ -321,12 +321,50 @@ def _smooth_hand(amp: float = 0.05) -> np.ndarray:
     return _sine_kp(120, freq_hz=0.3, amp=amp)
 
 
-def test_reject_outliers_fast_hand_interior_is_left_alone():
-    """A fast hand (10 cm at 0.3 Hz): no false positive away from the ends. In the first
-    and last half-window the median is one-sided, so fast motion there may be flagged
-    (documented in reject_outliers)."""
+def test_reject_outliers_fast_hand_is_left_alone_ends_included():
+    """A fast hand (10 cm at 0.3 Hz, up to 0.19 m/s per axis): no false positive,
+    not even in the one-sided windows at the ends."""
     _, mask = reject_outliers(_traj(_smooth_hand(amp=0.1)), threshold_m=0.03, window=9)
-    assert not mask[4:-4].any()
+    assert not mask.any()
+
+
+def _steady_hand(speed_m_s: float, n: int = 45) -> np.ndarray:
+    """Every keypoint moves in a straight line at `speed_m_s` (a 3-D diagonal), 15 Hz."""
+    direction = np.array([2.0, -1.0, 0.5]) / np.linalg.norm([2.0, -1.0, 0.5])
+    t = np.arange(n) / RATE
+    return _sine_kp(1, amp=0.0) + speed_m_s * t[:, None, None] * direction
+
+
+@pytest.mark.parametrize("speed", [0.13, 0.3, 0.6])
+def test_reject_outliers_passes_legitimate_motion_at_both_ends(speed):
+    """The defect of the one-sided running median: at 0.13 m/s (slower than a person's
+    pace) a plain median of the first half-window lags the hand by ~3.5 frames = 30 mm,
+    so the first and last frames were rejected with the default 3 cm / 15 frames and
+    the robot started off the demo. Steady motion must pass up to fast speeds."""
+    defaults = RetargetParams()
+    kp = _steady_hand(speed)
+    _, mask = reject_outliers(_traj(kp), defaults.outlier_threshold, defaults.outlier_window)
+    assert not mask.any(), np.flatnonzero(mask.any(axis=1))
+
+
+@pytest.mark.parametrize("frame", [0, 1, 43, 44])
+def test_reject_outliers_still_catches_glitches_at_the_ends_of_moving_hand(frame):
+    defaults = RetargetParams()
+    kp = _steady_hand(0.13)
+    kp[frame, 0] += np.array([0.0, 0.06, 0.0])  # a 6 cm triangulation glitch of the wrist
+    _, mask = reject_outliers(_traj(kp), defaults.outlier_threshold, defaults.outlier_window)
+    assert {tuple(ij) for ij in np.argwhere(mask)} == {(frame, 0)}
+
+
+def test_retargeted_start_pose_of_a_moving_hand_is_the_hands_first_pose():
+    """The robot starts at the IK of the first retargeted pose: with the ends no longer
+    rejected, that pose is the hand's own first frame (it was 18 mm off)."""
+    from demodiffusion_core.hand.filtering import HandFilter
+
+    kp = _steady_hand(0.13)
+    cleaned, outliers, _ = HandFilter(smoothing="none").clean(_traj(kp))
+    assert not outliers.any()
+    np.testing.assert_allclose(cleaned.keypoints[0], kp[0], atol=1e-12)
 
 
 def test_reject_outliers_leaves_a_smooth_trajectory_alone():
