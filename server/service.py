@@ -69,6 +69,8 @@ class ServiceConfig:
     """Attributes:
     data_dir: the data folder (demos, rollouts, rigs, index).
     policy_path: checkpoint; None -> the bundled `policy-default.ckpt`.
+    policy_url: ws://host:port of a policy server (`demodiffusion policy serve`); when set
+        it is used instead of `policy_path`, for previews and rollouts alike.
     max_upload_bytes: largest accepted upload (413 above).
     seed_examples: on first start, create the real closelaptop demo and one
         synthetic demo per task (as a background job).
@@ -82,6 +84,7 @@ class ServiceConfig:
 
     data_dir: Path = Path("recordings")
     policy_path: Path | None = None
+    policy_url: str | None = None
     max_upload_bytes: int = 64 * 2**20
     seed_examples: bool = True
     open_loop: int = 8
@@ -245,6 +248,11 @@ class StudioService:
         """(policy, checkpoint hash, path): loaded once, on first use, shared."""
         with self._policy_lock:
             path = self.config.policy_path
+            if self._policy is None and self.config.policy_url:
+                from demodiffusion_core.policy.remote import RemotePolicy
+
+                self._policy = RemotePolicy(self.config.policy_url)
+                self._policy_hash = self._policy.config.checkpoint_sha256 or f"remote:{self.config.policy_url}"
             if self._policy is None:
                 from demodiffusion_core.policy.bundled import bundled_checkpoint_path
                 from demodiffusion_core.policy.checkpoint import file_hash, load_policy
@@ -253,7 +261,7 @@ class StudioService:
                 self._policy, _ = load_policy(path)
                 self._policy_hash = file_hash(path)
                 self.config = _with_policy_path(self.config, path)
-            return self._policy, str(self._policy_hash), str(self.config.policy_path or "<injected>")
+            return self._policy, str(self._policy_hash), str(self.config.policy_path or self.config.policy_url or "<injected>")
 
     def _solver(self) -> IKSolver:
         """This thread's IK solver (pinocchio data is per thread)."""

@@ -26,6 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, default=3, help="number of seed groups")
     p.add_argument("--seed", type=int, default=0, help="base evaluation seed")
     p.add_argument("--checkpoint", type=Path, help="policy checkpoint (default: the bundled policy)")
+    p.add_argument("--policy", metavar="ws://HOST:PORT", help="use a remote policy server (`demodiffusion policy serve`) "
+                   "instead of a checkpoint, for every method")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--spread", type=float, default=1.0, help="placement region scale (0: the demo's own scene)")
     p.add_argument("--keypoint-shift", type=float, default=0.0,
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     config = EvalConfig(
         tasks=tuple(tasks), methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
         noise_levels=args.noise_levels, episodes=args.episodes, seeds=args.seeds, base_seed=args.seed,
-        checkpoint=str(args.checkpoint) if args.checkpoint else None, workers=args.workers,
+        checkpoint=args.policy or (str(args.checkpoint) if args.checkpoint else None), workers=args.workers,
         spread=args.spread, keypoint_shift_m=args.keypoint_shift, variant=args.variant,
     )
     report = evaluate(config)

@@ -18,6 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-level", type=float, default=0.4, help="k = s*/S for demodiffusion (default 0.4)")
     p.add_argument("--seed", type=int, default=0, help="evaluation scene seed ('eval' stream)")
     p.add_argument("--checkpoint", type=Path, help="policy checkpoint (default: the bundled policy)")
+    p.add_argument("--policy", metavar="ws://HOST:PORT", help="use a remote policy server (`demodiffusion policy serve`) "
+                   "instead of a checkpoint, for every method")
     p.add_argument("--plot", type=Path, help="write the TCP paths of every method as a PNG")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -27,8 +29,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from demodiffusion_core.evaluation.harness import task_demo
-    from demodiffusion_core.policy.bundled import bundled_checkpoint_path
-    from demodiffusion_core.policy.checkpoint import load_policy
+    from demodiffusion_core.policy.remote import open_policy
     from demodiffusion_core.rollout import ExecutorConfig, execute
     from demodiffusion_core.sim.episodes import episode_layout
     from demodiffusion_core.sim.task import TaskEnv
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     configs = [ExecutorConfig(method=m, noise_level=args.noise_level, seed=args.seed) for m in methods]  # type: ignore[arg-type]
     policy = None
     if any(c.noise_level > 0 for c in configs):
-        policy, _ = load_policy(args.checkpoint or bundled_checkpoint_path())
+        policy = open_policy(args.policy or args.checkpoint)
     demo = task_demo(task.name)
     layout = episode_layout(task, args.seed, stream="eval")
     episodes, results = [], []

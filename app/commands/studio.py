@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--headless", action="store_true", help="the API only, without the viser UI")
     p.add_argument("--no-examples", action="store_true", help="do not create the example demos on first start")
     p.add_argument("--checkpoint", type=Path, help="policy checkpoint (default: the bundled policy)")
+    p.add_argument("--policy", metavar="ws://HOST:PORT", help="use a remote policy server (`demodiffusion policy serve`) "
+                   "instead of a checkpoint, for previews and rollouts")
     p.set_defaults(func=run)
 
 
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
     token, generated = resolve_token(args.host, args.token)
     _set_torch_threads()
-    service = StudioService(ServiceConfig(data_dir=args.data_dir, policy_path=args.checkpoint,
+    service = StudioService(ServiceConfig(data_dir=args.data_dir, policy_path=args.checkpoint, policy_url=args.policy,
                                           seed_examples=not args.no_examples,
                                           viser_port=None if args.headless else args.viser_port))
     service.start()

@@ -29,6 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=run_info)
 
+    from app.commands import policy_serve
+
+    policy_serve.register(info)  # `policy serve`: the websocket policy server (app/commands/policy_serve.py)
+
 
 def run_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm

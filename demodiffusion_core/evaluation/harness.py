@@ -34,7 +34,8 @@ class EvalConfig:
     tasks: task names. methods: subset of kinematic, policy, demodiffusion.
     noise_levels: k values for demodiffusion. episodes: per seed group.
     seeds: number of seed groups. base_seed: first eval seed.
-    checkpoint: policy checkpoint path (None: the bundled policy).
+    checkpoint: policy checkpoint path (None: the bundled policy), or the ws:// URL of a
+        policy server (`demodiffusion policy serve`; each episode connects to it).
     distractors, spread: evaluation scene randomization (spread 0: the demo's scene).
     workers: processes. open_loop: actions executed per re-plan.
     keypoint_shift_m: the paper's noisy-demonstration test: the whole tracked hand is
@@ -134,6 +135,7 @@ def task_demo(
 
 def run_job(job: EvalJob) -> EpisodeResult:
     """One evaluation episode (a picklable module-level function for worker processes)."""
+    from demodiffusion_core.policy.remote import close_policy
     from demodiffusion_core.sim.episodes import episode_layout
     from demodiffusion_core.sim.task import TaskEnv
     from demodiffusion_core.sim.tasks import make_task
@@ -142,13 +144,12 @@ def run_job(job: EvalJob) -> EpisodeResult:
     policy = None
     try:
         if job.noise_level > 0:
-            from demodiffusion_core.policy.bundled import bundled_checkpoint_path
-            from demodiffusion_core.policy.checkpoint import load_policy
+            from demodiffusion_core.policy.remote import open_policy
 
             import torch
 
             torch.set_num_threads(1)  # one process per core
-            policy, _ = load_policy(job.checkpoint or bundled_checkpoint_path())
+            policy = open_policy(job.checkpoint)  # a checkpoint, or a policy server's ws:// URL
         task = make_task(job.task)
         layout = episode_layout(task, job.eval_seed, stream="eval", spread=job.spread, distractors=job.distractors)
         env = TaskEnv(task, layout)
@@ -158,6 +159,7 @@ def run_job(job: EvalJob) -> EpisodeResult:
             episode = execute(env, job.demo, config, policy)
         finally:
             env.close()
+            close_policy(policy)
         return EpisodeResult(job.task, job.method, job.noise_level, job.seed_group, job.eval_seed, episode.success,
                              episode.steps, time.perf_counter() - start)
     except Exception as exc:  # one broken episode must not end the evaluation; it counts as a failure
