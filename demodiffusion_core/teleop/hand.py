@@ -1,0 +1,219 @@
+"""Hand teleoperation: the robot follows a live tracked hand.
+
+The live path, one capture at a time: per-view 2D keypoints (MediaPipe in video mode
+on each camera's frames, or any source of detections) -> triangulation in the robot
+base frame (`capture.triangulation`) -> the causal filter (`hand.live_filter`; the
+offline zero-phase filter cannot run live) -> retargeting of that one frame (the
+paper's A, B, C construction, `retarget.gripper`) -> an `OperatorInput` for the
+teleop controller (IK and actions happen there), stamped with the capture time.
+
+- `LiveViews`: one synchronized capture of every view's 2D keypoints;
+- `ImageViews`: per-camera video-mode detectors turning frames into `LiveViews`;
+- `LiveHandTracker`: views -> filtered keypoints -> TCP pose and gripper closing;
+- `HandTeleop`: a `HandSource` + tracker feeding a controller, as the loop's
+  `before_tick`; the clutch is the operator's (`clutch`), a lost hand lets the
+  dead-man stop act.
+"""
+from __future__ import annotations
+
+import contextlib
+import threading
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from demodiffusion_core.capture.keypoints2d import Keypoints2D
+from demodiffusion_core.capture.rig import CameraRig
+from demodiffusion_core.capture.triangulation import TriangulationConfig, triangulate
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.hand.estimators.base import FrameHandEstimator, HandDetection, check_frame
+from demodiffusion_core.hand.live_filter import LiveFilterConfig, LiveHandFilter
+from demodiffusion_core.retarget.gripper import INDEX_TIP, OTHER_TIPS, THUMB_TIP, WRIST, finger_points, gripper_frames
+from demodiffusion_core.teleop.controller import OperatorInput, TeleopController
+from demodiffusion_core.types import NUM_KEYPOINTS, RetargetParams
+
+
+@dataclass(frozen=True, eq=False)
+class LiveViews:
+    """One capture of every view.
+
+    Attributes:
+        cameras: (C,) camera names (as in the rig).
+        points: (C, 21, 2) pixels, NaN where a view did not see a keypoint.
+        confidence: (C, 21) in [0, 1], 0 where not seen.
+        time: capture time, seconds on the teleop loop's clock.
+    """
+
+    cameras: tuple[str, ...]
+    points: np.ndarray
+    confidence: np.ndarray
+    time: float
+
+    def __post_init__(self) -> None:
+        C = len(self.cameras)
+        pts = np.asarray(self.points, dtype=np.float64)
+        conf = np.asarray(self.confidence, dtype=np.float64)
+        if pts.shape != (C, NUM_KEYPOINTS, 2) or conf.shape != (C, NUM_KEYPOINTS):
+            raise ValidationError(f"views: points {pts.shape} / confidence {conf.shape}, expected ({C}, 21, 2) / ({C}, 21)")
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "confidence", conf)
+
+    @classmethod
+    def from_detections(cls, detections: dict[str, HandDetection | None], time: float) -> "LiveViews":
+        names = tuple(detections)
+        pts = np.full((len(names), NUM_KEYPOINTS, 2), np.nan)
+        conf = np.zeros((len(names), NUM_KEYPOINTS))
+        for c, name in enumerate(names):
+            d = detections[name]
+            if d is not None:
+                pts[c], conf[c] = d.points_px, d.confidence
+        return cls(names, pts, conf, time)
+
+
+class HandSource(Protocol):
+    """Live captures: `read(now)` returns the newest capture (or None: nothing new)."""
+
+    def read(self, now: float) -> LiveViews | None: ...
+
+
+class ImageViews:
+    """Per-camera video-mode detectors (one tracking graph per camera): frames -> LiveViews.
+
+    Use as a context manager (it opens and closes the graphs)."""
+
+    def __init__(self, estimator: FrameHandEstimator, cameras: Sequence[str]) -> None:
+        self.estimator = estimator
+        self.cameras = tuple(cameras)
+        self._stack = contextlib.ExitStack()
+        self._detect: dict[str, Callable[[np.ndarray], HandDetection | None]] = {}
+
+    def __enter__(self) -> "ImageViews":
+        for name in self.cameras:
+            self._detect[name] = self._stack.enter_context(self.estimator.video_session())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+        self._detect.clear()
+
+    def detect(self, frames: dict[str, np.ndarray], time: float) -> LiveViews:
+        """The hand in one frame (H, W, 3) uint8 RGB per camera, captured at `time`."""
+        missing = [c for c in self.cameras if c not in frames]
+        if missing or not self._detect:
+            raise ValidationError(f"frames: missing cameras {missing}" if missing else "ImageViews used outside `with`")
+        return LiveViews.from_detections({c: self._detect[c](check_frame(frames[c], c)) for c in self.cameras}, time)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackedHand:
+    """One tracked frame.
+
+    Attributes:
+        time: capture time, seconds.
+        keypoints: (21, 3) filtered keypoints, NaN where invalid.
+        tcp_pose: (4, 4) retargeted TCP target, or None where this frame defines none
+            (the wrist not measured in this capture, fingers missing, or collinear).
+        opening: normalized opening |B - C| / max_width in [0, 1] (None with no pose).
+        gripper_closing: command in [0, 1] (1 closed: below the close threshold).
+        triangulated: (21,) bool, keypoints the views agreed on this frame.
+        rejected: (21,) bool, glitches the live filter rejected.
+    """
+
+    time: float
+    keypoints: np.ndarray
+    tcp_pose: np.ndarray | None
+    opening: float | None
+    gripper_closing: float | None
+    triangulated: np.ndarray
+    rejected: np.ndarray
+
+
+def retarget_frame(keypoints: np.ndarray, valid: np.ndarray, params: RetargetParams) -> tuple[np.ndarray, float] | None:
+    """The TCP pose (4, 4) and normalized opening of one frame (21, 3), or None when
+    the wrist, thumb tip or finger tips are missing or collinear (as `retarget`)."""
+    needed = [WRIST, THUMB_TIP] + ([INDEX_TIP] if params.variant == "thumb-index" else list(OTHER_TIPS))
+    if not np.all(valid[needed]):
+        return None
+    A, B, C = finger_points(keypoints[None], params.variant)
+    R, ok = gripper_frames(A, B, C)
+    if not ok[0]:
+        return None
+    pose = np.eye(4)
+    pose[:3, :3] = R[0]
+    pose[:3, 3] = A[0] + R[0] @ np.asarray(params.tool_offset)
+    opening = float(np.clip(np.linalg.norm(B[0] - C[0]) / params.max_width, 0.0, 1.0))
+    return pose, opening
+
+
+class LiveHandTracker:
+    """See the module docstring.
+
+    Args:
+        rig: the calibrated cameras (robot base frame).
+        params: retargeting (variant, tool offset, gripper width, close threshold);
+            its offline filter settings are not used (the live filter replaces them).
+        filter_config: the causal filter.
+        triangulation: triangulation settings.
+    """
+
+    def __init__(self, rig: CameraRig, params: RetargetParams | None = None,
+                 filter_config: LiveFilterConfig | None = None,
+                 triangulation: TriangulationConfig | None = None) -> None:
+        self.rig = rig
+        self.params = params or RetargetParams()
+        self.filter = LiveHandFilter(filter_config or LiveFilterConfig(outlier_threshold_m=self.params.outlier_threshold,
+                                                                       max_gap_s=self.params.max_gap_s))
+        self.triangulation = triangulation or TriangulationConfig()
+
+    def update(self, views: LiveViews) -> TrackedHand:
+        kp2d = Keypoints2D(views.cameras, views.points[:, None], views.confidence[:, None])
+        tri = triangulate(self.rig, kp2d, self.triangulation)
+        filtered = self.filter.update(tri.points[0], views.time)
+        # A target needs a wrist measured in this capture: held keypoints bridge a dropped
+        # finger tip, but never make a lost hand look like fresh input to the dead-man stop.
+        measured = filtered.valid[WRIST] and not filtered.held[WRIST]
+        frame = retarget_frame(filtered.keypoints, filtered.valid, self.params) if measured else None
+        if frame is None:
+            return TrackedHand(views.time, filtered.keypoints, None, None, None, tri.valid[0], filtered.rejected)
+        pose, opening = frame
+        closing = 1.0 if opening < self.params.close_threshold else 1.0 - opening
+        return TrackedHand(views.time, filtered.keypoints, pose, opening, closing, tri.valid[0], filtered.rejected)
+
+
+class HandTeleop:
+    """A live hand driving a teleop controller: call `tick(now)` before each control
+    tick (the loop's `before_tick`). Thread-safe clutch."""
+
+    def __init__(self, source: HandSource, tracker: LiveHandTracker, controller: TeleopController) -> None:
+        self.source = source
+        self.tracker = tracker
+        self.controller = controller
+        self.last: TrackedHand | None = None
+        self.frames = 0
+        self.tracked = 0
+        self._clutch = threading.Event()
+
+    @property
+    def clutch(self) -> bool:
+        return self._clutch.is_set()
+
+    def set_clutch(self, held: bool) -> None:
+        """The operator holds (True) or releases (False) the clutch."""
+        if held:
+            self._clutch.set()
+        else:
+            self._clutch.clear()
+            self.controller.release()
+
+    def tick(self, now: float) -> None:
+        views = self.source.read(now)
+        if views is None:
+            return
+        self.frames += 1
+        tracked = self.tracker.update(views)
+        self.last = tracked
+        if tracked.tcp_pose is None:  # no hand: no fresh input, the dead-man stop acts after 0.5 s
+            return
+        self.tracked += 1
+        self.controller.push(OperatorInput(tracked.tcp_pose, tracked.gripper_closing, tracked.time, self.clutch))
