@@ -88,13 +88,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     rp.set_defaults(func=run_replay)
 
     d = simsub.add_parser("dataset", help="generate the robot pre-training dataset",
-                          description="Run the scripted experts in widely drawn scenes (all tasks, 'train' stream, "
-                          "wider placements, distractors, noise injection) and keep the successful episodes: one "
-                          ".npz per episode plus manifest.json (format: docs/dataset.md).")
+                          description="Run the scripted experts in widely drawn scenes ('train' stream, wider "
+                          "placements, distractors, noise injection) and keep the successful episodes: one .npz per "
+                          "episode plus manifest.json (format: docs/dataset.md). By default the tasks are the "
+                          "generalist skill family (no paper task, object or prompt); --tasks or --family paper "
+                          "draws the paper tasks instead.")
     d.add_argument("--episodes", type=int, required=True, help="episodes attempted in all, round-robin over tasks")
     d.add_argument("--out", type=Path, required=True, help="output folder")
     d.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    d.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+    d.add_argument("--tasks", default=None, help="paper tasks: comma-separated task names, or 'all' "
+                   "(implies --family paper; default: the family's tasks)")
+    d.add_argument("--family", choices=("generalist", "paper"), default=None,
+                   help="generalist (default: procedural skill variants without the paper tasks) or paper "
+                   "(the eight paper tasks)")
+    d.add_argument("--variants-per-skill", type=int, default=8, help="generalist family: variants of each skill (8)")
+    d.add_argument("--family-seed", type=int, default=0, help="generalist family: which variants (default 0)")
     d.add_argument("--spread", type=float, default=2.0, help="placement region scale (default 2: twice evaluation's)")
     d.add_argument("--max-distractors", type=int, default=3, help="distractors drawn in 0..this (default 3)")
     d.add_argument("--noise-fraction", type=float, default=0.3, help="fraction of episodes with action noise (0.3)")
@@ -369,18 +377,26 @@ def _human_replay(r: dict) -> str:
 
 def run_dataset(args: argparse.Namespace) -> int:
     from demodiffusion_core.sim.dataset import DatasetConfig, generate_dataset
-    from demodiffusion_core.sim.tasks import TASK_CLASSES
-
     _positive("episodes", args.episodes)
     _non_negative("seed", args.seed)
     _non_negative("max-distractors", args.max_distractors)
     _positive("workers", args.workers)
-    names = tuple(TASK_CLASSES) if args.tasks == "all" else tuple(n.strip() for n in args.tasks.split(",") if n.strip())
-    tasks = [_task(n) for n in names]
+    _positive("variants-per-skill", args.variants_per_skill)
+    _non_negative("family-seed", args.family_seed)
+    if args.tasks is not None and args.family == "generalist":
+        raise ValidationError("--tasks: names paper tasks, expected it without --family generalist "
+                              "(or with --family paper)")
+    family = args.family or ("paper" if args.tasks is not None else "generalist")
+    names: tuple[str, ...] = ()
+    if args.tasks not in (None, "all"):
+        names = tuple(n.strip() for n in args.tasks.split(",") if n.strip())
+        for n in names:
+            _task(n)  # an unknown name fails here, with the list of known ones
     config = DatasetConfig(episodes=args.episodes, seed=args.seed, tasks=names, spread=args.spread,
                            max_distractors=args.max_distractors, noise_fraction=args.noise_fraction,
-                           noise_std=args.noise_std, workers=args.workers)
-    summary = generate_dataset(args.out, config, tasks=tasks, overwrite=args.overwrite, progress=True)
+                           noise_std=args.noise_std, workers=args.workers, family=family,
+                           variants_per_skill=args.variants_per_skill, family_seed=args.family_seed)
+    summary = generate_dataset(args.out, config, overwrite=args.overwrite, progress=True)
     emit(summary.as_dict() | {"manifest": str(args.out / "manifest.json")}, args.json, _human_dataset)
     return 0
 
@@ -390,6 +406,9 @@ def _human_dataset(r: dict) -> str:
              f"({r['episodes_per_second']:.2f} episodes/s); {r['errors']} raised"]
     for name, c in r["per_task"].items():
         lines.append(f"  {name:24s} kept {c['kept']}/{c['attempted']}")
+    if set(r["per_skill"]) != set(r["per_task"]):
+        for name, c in r["per_skill"].items():
+            lines.append(f"  skill {name:18s} kept {c['kept']}/{c['attempted']}")
     lines.append(f"wrote {r['manifest']}")
     return "\n".join(lines)
 

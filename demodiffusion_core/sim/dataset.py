@@ -3,7 +3,12 @@
 The policy that DemoDiffusion refines with must be a generalist (Pi-0 on DROID in the
 paper), so its data are drawn more widely than the evaluation setups:
 
-- every registered task (or a chosen subset), the episodes dealt round-robin;
+- the tasks of a family (`family`), the episodes dealt round-robin: by default the
+  "generalist" family (`demodiffusion_core.sim.skills.training_family`: procedural
+  variants of closing lids and doors, dragging, wiping and placing, without the
+  paper's eight tasks, their objects or prompts, so the prior meets those as unseen
+  tasks); "paper" = the eight registered paper tasks (or a chosen subset, `tasks`),
+  for the task-trained ablation and for held-out expert episodes of those tasks;
 - placements from the task's region scaled by `spread` (2 by default: twice the
   evaluation region);
 - 0 to `max_distractors` distractor objects, uniformly;
@@ -49,8 +54,10 @@ number of control steps (15 Hz); observation arrays are taken before each action
 
 `manifest.json` holds: `format` ("demodiffusion-sim-dataset"), `format_version`,
 `created_utc`, `code_version` ("<package version>+<git commit>", "-dirty" when the
-tree had changes; `demodiffusion_core.version`), `generation` (every parameter of `DatasetConfig`), `counts` (attempted,
-kept, failed, errors, and the same per task), `steps` (control steps kept),
+tree had changes; `demodiffusion_core.version`), `generation` (every parameter of `DatasetConfig`), `family` ("generalist", "paper" or
+"custom" for tasks handed in), `training_tasks` (name, prompt and skill of every task
+the episodes were drawn from), `counts` (attempted, kept, failed, errors, and the
+same per task and per skill), `steps` (control steps kept),
 `rate_hz`, `episodes` (one entry per file: file, task, seed, steps, distractors,
 action_noise_std) and `failures` (task, seed, error). Every file is written atomically
 and the manifest last, so a folder without a manifest is an unfinished generation.
@@ -63,7 +70,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable
@@ -80,6 +87,8 @@ FORMAT = "demodiffusion-sim-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 EPISODES_DIR = "episodes"
+#: Task families a dataset can be drawn from (see `DatasetConfig.family`).
+FAMILIES = ("generalist", "paper")
 #: Spawn key of the generator that draws each episode's distractor count and noise.
 _PLAN_KEY = 0x5EED
 
@@ -101,6 +110,11 @@ class DatasetConfig:
             8/8 episodes at 0.1 rad/s, 7/8 at 0.2 and 2/8 at 0.3 (failed episodes are
             dropped, so more noise costs episodes, not label quality).
         workers: worker processes (1 = in this process).
+        family: which tasks when `tasks` is empty: "generalist" (the skill family) or
+            "paper" (every registered paper task). Naming `tasks` needs "paper".
+        variants_per_skill: variants of each skill in the generalist family.
+        family_seed: the generalist family's seed (which variants), independent of
+            `seed` (which scenes).
     """
 
     episodes: int
@@ -111,13 +125,21 @@ class DatasetConfig:
     noise_fraction: float = 0.3
     noise_std: float = 0.15
     workers: int = 2
+    family: str = "generalist"
+    variants_per_skill: int = 8
+    family_seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "workers"):
+        if self.family not in FAMILIES:
+            raise ValidationError(f"family: {self.family!r}, expected one of {', '.join(FAMILIES)}")
+        if self.tasks and self.family != "paper":
+            raise ValidationError(f"tasks: {list(self.tasks)} are paper tasks, expected family 'paper' with them "
+                                  f"(not {self.family!r})")
+        for name in ("episodes", "workers", "variants_per_skill"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValidationError(f"{name}: {value!r}, expected a positive integer")
-        for name in ("seed", "max_distractors"):
+        for name in ("seed", "max_distractors", "family_seed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValidationError(f"{name}: {value!r}, expected a non-negative integer")
@@ -142,10 +164,23 @@ class DatasetSummary:
     steps: int
     per_task: dict[str, dict[str, int]]
     seconds: float
+    per_skill: dict[str, dict[str, int]] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return asdict(self) | {"out": str(self.out),
                                "episodes_per_second": self.attempted / self.seconds if self.seconds > 0 else None}
+
+
+def family_tasks(config: DatasetConfig) -> list[Task]:
+    """The tasks `config` draws from: its named paper tasks, every paper task
+    (family "paper"), or the generalist skill family."""
+    from demodiffusion_core.sim.tasks import TASK_CLASSES, make_task
+
+    if config.family == "paper":
+        return [make_task(name) for name in (config.tasks or tuple(TASK_CLASSES))]
+    from demodiffusion_core.sim.skills import training_family
+
+    return training_family(config.variants_per_skill, config.family_seed)
 
 
 def plan_jobs(config: DatasetConfig, tasks: list[Task]) -> list[EpisodeJob]:
@@ -215,17 +250,16 @@ def generate_dataset(
         overwrite: delete an earlier generation's manifest and episodes first.
         progress: tqdm bar on stderr.
     """
-    from demodiffusion_core.sim.tasks import TASK_CLASSES, make_task
+    from demodiffusion_core.sim.skills import skill_of
 
     start = time.perf_counter()
     out = Path(out)
-    if tasks is None:
-        names = config.tasks or tuple(TASK_CLASSES)
-        tasks = [make_task(name) for name in names]
-    tasks = list(tasks)
+    family = config.family if tasks is None else "custom"
+    tasks = family_tasks(config) if tasks is None else list(tasks)
     jobs = plan_jobs(config, tasks)
     _prepare_folder(out, overwrite)
     per_task = {t.name: {"attempted": 0, "kept": 0, "failed": 0, "errors": 0} for t in tasks}
+    skills = {t.name: skill_of(t) for t in tasks}
     entries, failures, steps, rate = [], [], 0, None
     for ep in imap_many(run_job, jobs, config.workers, progress, description="dataset"):
         counts = per_task[ep.task_name]
@@ -245,9 +279,15 @@ def generate_dataset(
                         "steps": ep.num_steps, "distractors": ep.distractors,
                         "action_noise_std": ep.action_noise_std})
     seconds = time.perf_counter() - start
+    per_skill: dict[str, dict[str, int]] = {}
+    for name, counts in per_task.items():
+        total = per_skill.setdefault(skills[name], dict.fromkeys(counts, 0))
+        for key, value in counts.items():
+            total[key] += value
     summary = DatasetSummary(
         out=out, attempted=len(jobs), kept=len(entries), failed=len(failures),
         errors=sum(c["errors"] for c in per_task.values()), steps=steps, per_task=per_task, seconds=seconds,
+        per_skill=per_skill,
     )
     _write_json(out / MANIFEST, {
         "format": FORMAT,
@@ -255,8 +295,10 @@ def generate_dataset(
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "code_version": code_version(),
         "generation": asdict(config) | {"tasks": [t.name for t in tasks], "stream": "train"},
+        "family": family,
+        "training_tasks": [{"name": t.name, "prompt": t.prompt, "skill": skills[t.name]} for t in tasks],
         "counts": {"attempted": summary.attempted, "kept": summary.kept, "failed": summary.failed,
-                   "errors": summary.errors, "per_task": per_task},
+                   "errors": summary.errors, "per_task": per_task, "per_skill": per_skill},
         "steps": steps,
         "rate_hz": rate,
         "object_state_dim": OBJECT_STATE_DIM,

@@ -64,6 +64,7 @@ class BowlGeometry:
         base: thickness of the base disk.
         mass: total mass, spread over the parts by volume.
         friction: (sliding, torsional, rolling).
+        rgba: colour (RGBA in [0, 1]).
     """
 
     radius: float = 0.065
@@ -73,6 +74,7 @@ class BowlGeometry:
     base: float = 0.006
     mass: float = 0.15
     friction: tuple[float, float, float] = (1.0, 0.01, 0.0001)
+    rgba: tuple[float, float, float, float] = (0.85, 0.88, 0.95, 1.0)
 
     @property
     def wall_radius(self) -> float:
@@ -96,10 +98,11 @@ class BowlGeometry:
 
 @dataclass(frozen=True)
 class StoveGeometry:
-    """The stove: a fixed flat box (metres)."""
+    """The stove: a fixed flat box (metres); `rgba` is its colour."""
 
     size: tuple[float, float, float] = (0.26, 0.26, 0.02)
     friction: tuple[float, float, float] = (0.8, 0.01, 0.0001)
+    rgba: tuple[float, float, float, float] = (0.2, 0.2, 0.22, 1.0)
 
 
 class BowlOnStove(Task):
@@ -202,7 +205,7 @@ class BowlOnStove(Task):
             s = spec.worldbody.add_body(name=STOVE, pos=[stove_at.pos[0], stove_at.pos[1], top + stove_at.pos[2]],
                                         quat=list(yaw_quat(stove_at.yaw)))
             s.add_geom(name=f"{STOVE}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(size / 2), pos=[0, 0, size[2] / 2],
-                       rgba=[0.2, 0.2, 0.22, 1.0], friction=list(stove.friction))
+                       rgba=list(stove.rgba), friction=list(stove.friction))
             for i, (bx, by) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
                 s.add_geom(name=f"{STOVE}_burner_{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.04, 0.0005, 0],
                            pos=[bx * size[0] / 4, by * size[1] / 4, size[2] + 0.0005], rgba=[0.55, 0.12, 0.08, 1.0],
@@ -215,7 +218,7 @@ class BowlOnStove(Task):
             walls = bowl.wall_boxes()
             volumes = [np.pi * inner**2 * bowl.base] + [float(np.prod(size)) for *_, size in walls]
             density = bowl.mass / sum(volumes)
-            rgba, common = [0.85, 0.88, 0.95, 1.0], {"friction": list(bowl.friction), "condim": config.contact_condim}
+            rgba, common = list(bowl.rgba), {"friction": list(bowl.friction), "condim": config.contact_condim}
             b.add_geom(name=f"{BOWL}_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[inner + 0.001, bowl.base / 2, 0],
                        pos=[0, 0, 0.001 + bowl.base / 2], mass=density * volumes[0], rgba=rgba, **common)
             for k, ((angle, centre, size), volume) in enumerate(zip(walls, volumes[1:])):

@@ -84,6 +84,7 @@ class LaptopGeometry:
             constraint. MuJoCo's default (0.9, 0.95) lets a lid under its gravity
             torque creep at about 1 degree per second; at 0.999 it creeps about
             0.02 degree per second, so an idle lid stays put for an episode.
+        base_rgba, lid_rgba: colours of the base and of the lid (RGBA in [0, 1]).
     """
 
     base_size: tuple[float, float, float] = (0.20, 0.30, 0.018)
@@ -95,6 +96,8 @@ class LaptopGeometry:
     max_angle: float = float(np.radians(130.0))
     overtravel: float = float(np.radians(2.0))
     friction_solimp: tuple[float, float] = (0.999, 0.999)
+    base_rgba: tuple[float, float, float, float] = (0.25, 0.25, 0.28, 1.0)
+    lid_rgba: tuple[float, float, float, float] = (0.55, 0.56, 0.6, 1.0)
 
     @property
     def hinge_local(self) -> np.ndarray:
@@ -176,7 +179,7 @@ class CloseLaptop(Task):
             base = spec.worldbody.add_body(name=LAPTOP, pos=pos, quat=list(yaw_quat(laptop.yaw)))
             base.add_geom(
                 name=f"{LAPTOP}_base", type=mujoco.mjtGeom.mjGEOM_BOX, size=[depth / 2, width / 2, height / 2],
-                pos=[0.0, 0.0, height / 2], rgba=[0.25, 0.25, 0.28, 1.0],
+                pos=[0.0, 0.0, height / 2], rgba=list(g.base_rgba),
             )
             base.add_geom(  # keyboard inset, visual only
                 type=mujoco.mjtGeom.mjGEOM_BOX, size=[depth * 0.3, width * 0.4, 0.0005],
@@ -197,7 +200,7 @@ class CloseLaptop(Task):
             lid.add_geom(
                 name=f"{LID}_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
                 size=[g.lid_length / 2, width / 2, g.lid_thickness / 2], pos=[-g.lid_length / 2, 0.0, 0.0],
-                mass=g.lid_mass, rgba=[0.55, 0.56, 0.6, 1.0], friction=[0.8, 0.01, 0.0001],
+                mass=g.lid_mass, rgba=list(g.lid_rgba), friction=[0.8, 0.01, 0.0001],
             )
             lid.add_geom(  # screen, on the face that closes onto the keyboard; visual only
                 type=mujoco.mjtGeom.mjGEOM_BOX, size=[g.lid_length * 0.42, width * 0.44, 0.0005],

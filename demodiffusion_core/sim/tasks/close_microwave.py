@@ -95,6 +95,7 @@ class MicrowaveGeometry:
         max_angle: upper limit of the hinge, radians.
         overtravel: the hinge's lower limit is -overtravel, radians: past shut, so
             that what stops a closing door is its contact with the body's front.
+        shell_rgba, door_rgba: colours of the body shell and of the door (RGBA in [0, 1]).
     """
 
     body_size: tuple[float, float, float] = (0.26, 0.32, 0.21)
@@ -108,6 +109,8 @@ class MicrowaveGeometry:
     hinge_damping: float = 0.2
     max_angle: float = float(np.radians(120.0))
     overtravel: float = float(np.radians(2.0))
+    shell_rgba: tuple[float, float, float, float] = (0.85, 0.85, 0.82, 1.0)
+    door_rgba: tuple[float, float, float, float] = (0.8, 0.8, 0.78, 1.0)
 
     @property
     def door_width(self) -> float:
@@ -217,7 +220,7 @@ class CloseMicrowave(Task):
             t = g.wall
             pos = [microwave.pos[0], microwave.pos[1], config.table.top_z + microwave.pos[2]]
             body = spec.worldbody.add_body(name=MICROWAVE, pos=pos, quat=list(yaw_quat(microwave.yaw)))
-            shell = [0.85, 0.85, 0.82, 1.0]
+            shell = list(g.shell_rgba)
             box = mujoco.mjtGeom.mjGEOM_BOX
             inner_h = height / 2 - t
             body.add_geom(name=f"{MICROWAVE}_floor", type=box, size=[depth / 2, width / 2, t / 2], pos=[0, 0, t / 2], rgba=shell)
@@ -245,7 +248,7 @@ class CloseMicrowave(Task):
             wd, hd, td = g.door_width, g.door_height, g.door_thickness
             door.add_geom(
                 name=f"{DOOR}_geom", type=box, size=[td / 2, wd / 2, hd / 2], pos=[0, -wd / 2, 0],
-                mass=g.door_mass * 0.9, rgba=[0.8, 0.8, 0.78, 1.0], friction=[0.8, 0.01, 0.0001],
+                mass=g.door_mass * 0.9, rgba=list(g.door_rgba), friction=[0.8, 0.01, 0.0001],
             )
             door.add_geom(  # window, visual only
                 type=box, size=[0.001, wd * 0.3, hd * 0.32], pos=[-td / 2 - 0.001, -wd * 0.45, 0],

@@ -66,6 +66,7 @@ class BasketGeometry:
             the larger of the pad's and the wall's values).
         grip_depth: how far below the wall's top edge the TCP sits in the expert's
             grasp, so the finger pads (about +-9 mm about the TCP) hold its upper part.
+        rgba: colour (RGBA in [0, 1]).
     """
 
     length: float = 0.20
@@ -77,6 +78,7 @@ class BasketGeometry:
     plate_friction: tuple[float, float, float] = (0.5, 0.005, 0.0001)
     friction: tuple[float, float, float] = (1.0, 0.01, 0.0001)
     grip_depth: float = 0.019
+    rgba: tuple[float, float, float, float] = (0.80, 0.62, 0.35, 1.0)
 
     def walls(self) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
         """(name, centre in the body frame, full size, outward normal) of each wall.
@@ -111,6 +113,8 @@ class DragBasket(Task):
         drag_distance: how far the expert pulls (and the goal's offset).
         success_distance: displacement along -y that counts as dragged to the right.
         max_tilt: the basket must end upright: its z axis within this of vertical.
+        drag_direction: (3,) unit world direction of the drag (the robot's right, -y);
+            the expert pinches the wall that faces it.
     """
 
     name: ClassVar[str] = "drag_basket"
@@ -128,6 +132,7 @@ class DragBasket(Task):
     drag_distance: ClassVar[float] = 0.20
     success_distance: ClassVar[float] = 0.12
     max_tilt: ClassVar[float] = np.deg2rad(20.0)
+    drag_direction: ClassVar[tuple[float, float, float]] = tuple(float(v) for v in RIGHT)
 
     # ------------------------------------------------------------------ layout
 
@@ -163,7 +168,7 @@ class DragBasket(Task):
             pos = (placement.pos[0], placement.pos[1], config.table.top_z + placement.pos[2])
             volumes = [g.length * g.width * g.plate] + [float(np.prod(size)) for _, _, size, _ in g.walls()]
             density = g.mass / sum(volumes)
-            rgba = (0.80, 0.62, 0.35, 1.0)
+            rgba = g.rgba
             body = add_free_box(
                 spec, BASKET, (g.length, g.width, g.plate), pos, mass=density * volumes[0],
                 quat_wxyz=yaw_quat(placement.yaw), rgba=rgba, friction=g.plate_friction, condim=config.contact_condim,
@@ -187,14 +192,14 @@ class DragBasket(Task):
 
     def goal_position(self, env: TaskEnv) -> np.ndarray:
         """(3,) where the expert drags the basket: `drag_distance` to the right of its start."""
-        return self.start_position(env) + self.drag_distance * RIGHT
+        return self.start_position(env) + self.drag_distance * np.asarray(self.drag_direction)
 
     def object_state(self, env: TaskEnv) -> np.ndarray:
         return rigid_object_state(env, BASKET, self.goal_position(env))
 
     def is_success(self, env: TaskEnv) -> bool:
         pose = env.body_pose(BASKET)
-        moved_right = float((pose[:3, 3] - self.start_position(env)) @ RIGHT)
+        moved_right = float((pose[:3, 3] - self.start_position(env)) @ np.asarray(self.drag_direction))
         upright = pose[2, 2] >= np.cos(self.max_tilt)
         on_table = abs(pose[2, 3] - env.scene_config.table.top_z) < 0.02
         return bool(moved_right >= self.success_distance and upright and on_table)
@@ -210,7 +215,8 @@ class DragBasket(Task):
         pose = env.body_pose(BASKET)
         rot, origin = pose[:3, :3], pose[:3, 3]
         walls = self.geometry.walls()
-        _, centre, size, normal = max(walls, key=lambda w: float((rot @ w[3]) @ RIGHT))
+        direction = np.asarray(self.drag_direction)
+        _, centre, size, normal = max(walls, key=lambda w: float((rot @ w[3]) @ direction))
         top = origin + rot @ (centre + np.array([0.0, 0.0, size[2] / 2]))
         along = rot @ (np.array([1.0, 0.0, 0.0]) if abs(normal[1]) > 0.5 else np.array([0.0, 1.0, 0.0]))
         yaw = float(np.arctan2(along[1], along[0]))
@@ -221,7 +227,7 @@ class DragBasket(Task):
 
         def shifted(dz: float = 0.0, along_right: float = 0.0) -> np.ndarray:
             pose = grasp.copy()
-            pose[:3, 3] += np.array([0.0, 0.0, dz]) + along_right * RIGHT
+            pose[:3, 3] += np.array([0.0, 0.0, dz]) + along_right * np.asarray(self.drag_direction)
             return pose
 
         d = self.drag_distance

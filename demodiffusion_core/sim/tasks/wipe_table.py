@@ -66,11 +66,13 @@ class TissueGeometry:
         mass: kilograms.
         friction: (sliding, torsional, rolling); against the table MuJoCo takes the
             larger of the two geoms' values (the table has 1.0).
+        rgba: colour (RGBA in [0, 1]).
     """
 
     size: tuple[float, float, float] = (0.09, 0.05, 0.01)
     mass: float = 0.008
     friction: tuple[float, float, float] = (1.0, 0.01, 0.0001)
+    rgba: tuple[float, float, float, float] = (0.97, 0.97, 0.95, 1.0)
 
 
 #: Largest placement spread accepted: beyond it the region leaves the arm's reach.
@@ -142,7 +144,7 @@ class WipeTable(Task):
             pos = (placement.pos[0], placement.pos[1], config.table.top_z + placement.pos[2] + g.size[2] / 2)
             add_free_box(
                 spec, TISSUE, g.size, pos, mass=g.mass, quat_wxyz=yaw_quat(placement.yaw),
-                rgba=(0.97, 0.97, 0.95, 1.0), friction=g.friction, condim=config.contact_condim,
+                rgba=g.rgba, friction=g.friction, condim=config.contact_condim,
             )
 
         return [add]

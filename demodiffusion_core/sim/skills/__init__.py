@@ -1,0 +1,48 @@
+"""The generalist pre-training family: procedural tabletop skills without the paper's tasks.
+
+The prior that DemoDiffusion refines with must meet the paper's eight tasks
+(`sim.tasks`) as unseen tasks, the way Pi-0 met them. This package makes the tasks it
+trains on instead: variants of five skills a DROID-like prior knows,
+
+- close_lid: chests, boxes, cases, trunks (a lid on a horizontal hinge);
+- close_door: cabinets, cupboards, safes, lockers (a door on a vertical hinge);
+- drag: crates, trays, bins, tubs dragged to the left or right;
+- wipe: sponges, cloths, rags, dusters stroked left, right, forward or back;
+- place: mugs, cups, pots, jars put on trays, mats, boards, coasters;
+
+with sizes, proportions, masses, hinge friction, colours, positions and directions
+drawn per variant, and prompts from templates ("close the red chest", "shut the
+cupboard door", "drag the green crate to the left", "put the mug on the tray").
+Each variant is an instance of a paper task's class (`skills.variant.SkillVariant`),
+so its scene, success check and scripted expert are that task's machinery, and its
+object state has the same layout (`sim.task.OBJECT_STATE_DIM`).
+
+Held out (the exclusion rule; `tests/sim/test_skills.py` checks it)
+-------------------------------------------------------------------
+1. No variant's prompt equals or contains a paper task's prompt, and no prompt names
+   a paper object: laptop, microwave, basket, tissue, iron, curtain, bear, doll,
+   bowl, stove, banana, plate.
+2. No variant's name is a paper task's name.
+3. Geometry: every object of a variant differs from the corresponding object of the
+   paper instance whose machinery it reuses by a factor of at least
+   `variant.MIN_FACTOR` (1.4) in at least one size of its signature
+   (`SkillVariant.signatures`: container depth, width, height and lid length against
+   the laptop; body depth, width, height and door width against the microwave;
+   length, width, height against the basket; the three sizes against the tissue;
+   vessel radius and height against the bowl and target sizes against the stove).
+   The sampler redraws a variant until it satisfies the rule.
+
+Determinism: `training_family(n, seed)` is a pure function of its arguments; each
+skill draws from its own generator (seed, skill index), so adding variants to one
+skill does not change the others'.
+"""
+from __future__ import annotations
+
+from demodiffusion_core.sim.skills.family import (
+    PAPER_OBJECT_WORDS,
+    SKILL_SAMPLERS,
+    skill_of,
+    training_family,
+)
+
+__all__ = ["PAPER_OBJECT_WORDS", "SKILL_SAMPLERS", "skill_of", "training_family"]

@@ -1,0 +1,243 @@
+"""The generalist skill family (`demodiffusion_core.sim.skills`): held out, deterministic, solvable.
+
+References: the paper tasks' own prompts, names and default geometry (read from their
+classes, not from the family's signature code), and the simulator state itself.
+"""
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from app.cli import main  # first: it selects headless EGL before mujoco is imported
+from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.sim.dataset import DatasetConfig, generate_dataset, load_episode, load_manifest
+from demodiffusion_core.sim.episodes import EpisodeJob, episode_layout, run_job
+from demodiffusion_core.sim.skills import PAPER_OBJECT_WORDS, SKILL_SAMPLERS, skill_of, training_family
+from demodiffusion_core.sim.skills.hinged import CloseDoor, CloseLid
+from demodiffusion_core.sim.skills.moving import DragContainer, WipeWith
+from demodiffusion_core.sim.skills.placing import PlaceVessel
+from demodiffusion_core.sim.skills.variant import MIN_FACTOR, log_distance, outside_paper
+from demodiffusion_core.sim.task import OBJECT_STATE_DIM, TaskEnv
+from demodiffusion_core.sim.tasks import TASK_CLASSES
+from demodiffusion_core.sim.tasks.bowl_on_stove import BowlOnStove
+from demodiffusion_core.sim.tasks.close_laptop import HINGE as LID_HINGE
+from demodiffusion_core.sim.tasks.close_laptop import CloseLaptop, LaptopGeometry
+from demodiffusion_core.sim.tasks.close_microwave import HINGE as DOOR_HINGE
+from demodiffusion_core.sim.tasks.close_microwave import CloseMicrowave
+from demodiffusion_core.sim.tasks.drag_basket import DragBasket
+from demodiffusion_core.sim.tasks.wipe_table import WipeTable
+
+PAPER_PROMPTS = [cls.prompt for cls in TASK_CLASSES.values()]
+
+
+@pytest.fixture(scope="module")
+def family():
+    return training_family(8, 0)
+
+
+def one_per_skill(family):
+    seen = {}
+    for task in family:
+        seen.setdefault(skill_of(task), task)
+    return list(seen.values())
+
+
+def paper_sizes(task) -> dict[str, np.ndarray]:
+    """Each object's sizes in the signature order, read from the paper class's own
+    defaults (an independent reading of what `signatures` compares against)."""
+    if isinstance(task, CloseLid):
+        g = CloseLaptop().geometry
+        return {"container": np.array([*g.base_size, g.lid_length])}
+    if isinstance(task, CloseDoor):
+        g = CloseMicrowave().geometry
+        return {"furniture": np.array([*g.body_size, g.body_size[1] - g.panel_width])}
+    if isinstance(task, DragContainer):
+        g = DragBasket.geometry
+        return {"container": np.array([g.length, g.width, g.height])}
+    if isinstance(task, WipeWith):
+        return {"wiper": np.array(WipeTable.geometry.size)}
+    if isinstance(task, PlaceVessel):
+        return {"vessel": np.array([BowlOnStove.bowl.radius, BowlOnStove.bowl.height]),
+                "target": np.array(BowlOnStove.stove.size)}
+    raise AssertionError(f"unknown variant {task!r}")
+
+
+def variant_sizes(task) -> dict[str, np.ndarray]:
+    if isinstance(task, CloseLid):
+        return {"container": np.array([*task.geometry.base_size, task.geometry.lid_length])}
+    if isinstance(task, CloseDoor):
+        return {"furniture": np.array([*task.geometry.body_size, task.geometry.door_width])}
+    if isinstance(task, DragContainer):
+        g = task.geometry
+        return {"container": np.array([g.length, g.width, g.height])}
+    if isinstance(task, WipeWith):
+        return {"wiper": np.array(task.geometry.size)}
+    return {"vessel": np.array([task.bowl.radius, task.bowl.height]), "target": np.array(task.stove.size)}
+
+
+# ---------------------------------------------------------------------- held out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_paper_prompt_name_or_object_word(seed):
+    family = training_family(8, seed)
+    assert len(family) == 8 * len(SKILL_SAMPLERS)
+    assert len({t.name for t in family}) == len(family), "variant names are unique"
+    for task in family:
+        assert task.name not in TASK_CLASSES
+        assert not any(p in task.prompt for p in PAPER_PROMPTS), task.prompt
+        assert not set(task.prompt.split()) & set(PAPER_OBJECT_WORDS), task.prompt
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_every_object_outside_the_paper_geometry_neighbourhood(seed):
+    for task in training_family(8, seed):
+        assert task.outside_paper()
+        paper, mine = paper_sizes(task), variant_sizes(task)
+        for key, sizes in paper.items():
+            ratio = np.abs(np.log(mine[key] / sizes))
+            assert ratio.max() >= np.log(MIN_FACTOR) - 1e-12, (task.name, key, mine[key], sizes)
+
+
+def test_the_rule_rejects_the_paper_instance_and_its_near_copies():
+    laptop = CloseLaptop()
+    assert log_distance((0.2, 0.3), (0.2, 0.3)) == 0.0
+    assert log_distance((0.2, 0.3), (0.28, 0.3)) == pytest.approx(np.log(1.4))
+    paper = CloseLid.signatures(laptop)
+    assert not outside_paper(paper, paper)
+    g = laptop.geometry
+    near = CloseLid("close_case_99", "close the case", LaptopGeometry(base_size=tuple(1.3 * s for s in g.base_size),
+                                                                  lid_length=1.3 * g.lid_length),
+                    nominal_xy=(0.5, 0.0), nominal_angle=1.6)
+    assert not near.outside_paper()
+    far = CloseLid("close_chest_99", "close the chest", LaptopGeometry(base_size=(0.2, 0.3, 0.1)),
+                   nominal_xy=(0.5, 0.0), nominal_angle=1.6)
+    assert far.outside_paper()
+    with pytest.raises(ValidationError, match="objects"):
+        outside_paper({"a": (1.0,)}, {"b": (1.0,)})
+
+
+# ---------------------------------------------------------------------- determinism
+
+
+def test_family_is_deterministic_from_its_seed():
+    def fingerprint(tasks):
+        return [(t.name, t.prompt, repr(variant_sizes(t)), t.nominal_layout()) for t in tasks]
+
+    assert fingerprint(training_family(3, 5)) == fingerprint(training_family(3, 5))
+    assert fingerprint(training_family(3, 5)) != fingerprint(training_family(3, 6))
+    # each skill draws from its own stream: more variants extend, never change, the first ones
+    assert fingerprint(training_family(2, 5)) == fingerprint(training_family(3, 5))[: 2 * len(SKILL_SAMPLERS)]
+    only = training_family(2, 5, skills=("wipe",))
+    assert fingerprint(only) == [f for f in fingerprint(training_family(2, 5)) if f[0].startswith("wipe_")]
+
+
+@pytest.mark.parametrize("bad", [0, -1, True, 1.5])
+def test_bad_arguments_are_refused(bad):
+    with pytest.raises(ValidationError, match="variants_per_skill"):
+        training_family(bad, 0)
+    with pytest.raises(ValidationError, match="skills"):
+        training_family(1, 0, skills=("juggle",))
+
+
+def test_variants_pickle_by_module_path(family):
+    for task in one_per_skill(family):
+        copy = pickle.loads(pickle.dumps(task))
+        assert type(copy) is type(task)
+        assert (copy.name, copy.prompt, copy.describe()) == (task.name, task.prompt, task.describe())
+        assert copy.nominal_layout() == task.nominal_layout()
+
+
+# ---------------------------------------------------------------------- scenes, state, experts
+
+
+def test_object_state_has_the_shared_layout(family):
+    for task in one_per_skill(family):
+        env = TaskEnv(task, episode_layout(task, 0, stream="train", spread=2.0, distractors=1))
+        try:
+            state = env.reset().object_state
+            assert state.shape == (OBJECT_STATE_DIM,)
+            assert np.linalg.norm(state[3:7]) == pytest.approx(1.0, abs=1e-9)
+            if isinstance(task, CloseLid):
+                assert state[10] == pytest.approx(env.joint_position(LID_HINGE))
+                assert state[10] == pytest.approx(env.layout.param("lid_angle"), abs=1e-6)
+            elif isinstance(task, CloseDoor):
+                assert state[10] == pytest.approx(env.joint_position(DOOR_HINGE))
+            else:
+                assert state[10] == 0.0
+            if isinstance(task, DragContainer):
+                start = np.array(env.layout.objects[0].pos)
+                expected = start + task.drag_distance * np.asarray(task.drag_direction)
+                np.testing.assert_allclose(state[7:10], expected, atol=1e-9)
+                np.testing.assert_allclose(state[:3], start, atol=2e-3)  # resting where placed
+        finally:
+            env.close()
+
+
+def test_each_skills_expert_succeeds_and_a_still_robot_does_not(family):
+    for task in one_per_skill(family):
+        results = [run_job(EpisodeJob(task=task, seed=s, spread=2.0, distractors=1, stream="train")) for s in (0, 1)]
+        assert any(ep.success for ep in results), (task.name, [ep.error for ep in results])
+        ep = results[0]
+        assert ep.task_name == task.name and ep.prompt == task.prompt
+        assert ep.object_state.shape[1] == OBJECT_STATE_DIM
+        env = TaskEnv(task, episode_layout(task, 0, stream="train", spread=2.0, distractors=1))
+        try:
+            env.reset()
+            for _ in range(30):
+                env.step(np.zeros(8))
+            assert not env.success(), f"{task.name}: succeeded without the robot doing anything"
+        finally:
+            env.close()
+
+
+@pytest.mark.slow
+def test_every_variant_of_the_default_family_is_solvable():
+    for task in training_family(8, 0):
+        results = [run_job(EpisodeJob(task=task, seed=s, spread=2.0, distractors=s, stream="train")) for s in (0, 1)]
+        assert any(ep.success for ep in results), (task.name, task.prompt, [ep.error for ep in results])
+
+
+# ---------------------------------------------------------------------- dataset
+
+
+def test_dataset_draws_the_family_and_records_it(tmp_path):
+    config = DatasetConfig(episodes=len(SKILL_SAMPLERS), workers=1, variants_per_skill=1, family_seed=2,
+                           max_distractors=0, noise_fraction=0.0)
+    summary = generate_dataset(tmp_path, config, progress=False)
+    manifest = load_manifest(tmp_path)
+    family = training_family(1, 2)
+    assert manifest["family"] == "generalist"
+    assert manifest["training_tasks"] == [{"name": t.name, "prompt": t.prompt, "skill": t.skill} for t in family]
+    assert set(summary.per_skill) == set(SKILL_SAMPLERS)
+    assert manifest["counts"]["per_skill"] == summary.per_skill
+    assert sum(c["attempted"] for c in summary.per_skill.values()) == len(SKILL_SAMPLERS)
+    for entry in manifest["episodes"]:
+        arrays = load_episode(tmp_path / entry["file"])
+        task = next(t for t in family if t.name == entry["task"])
+        assert str(arrays["prompt"]) == task.prompt
+        assert arrays["object_state"].shape[1] == OBJECT_STATE_DIM
+
+
+def test_paper_tasks_need_the_paper_family():
+    with pytest.raises(ValidationError, match="family"):
+        DatasetConfig(episodes=1, tasks=("close_laptop",))
+    with pytest.raises(ValidationError, match="family"):
+        DatasetConfig(episodes=1, family="everything")
+    assert DatasetConfig(episodes=1, tasks=("close_laptop",), family="paper").tasks == ("close_laptop",)
+
+
+def test_cli_writes_paper_tasks_when_asked(tmp_path, capsys):
+    assert main(["sim", "dataset", "--tasks", "close_laptop", "--episodes", "1", "--max-distractors", "0",
+                 "--noise-fraction", "0", "--workers", "1", "--out", str(tmp_path), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert list(result["per_task"]) == ["close_laptop"]
+    manifest = load_manifest(tmp_path)
+    assert manifest["family"] == "paper"
+    assert manifest["training_tasks"] == [{"name": "close_laptop", "prompt": "close the laptop", "skill": "close_laptop"}]
+    assert main(["sim", "dataset", "--tasks", "close_laptop", "--family", "generalist", "--episodes", "1",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "--tasks" in capsys.readouterr().err
