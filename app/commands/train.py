@@ -16,6 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, type=Path, help="dataset folder from `demodiffusion sim dataset`")
     p.add_argument("--out", required=True, type=Path, help="checkpoint to write")
     p.add_argument("--steps", type=int, help="override the config's number of training steps")
+    p.add_argument("--init", type=Path, metavar="CKPT", help="fine-tune this checkpoint (its network, normalizers "
+                   "and prompts) on --data instead of training from scratch; --config gives the training budget")
     p.add_argument("--resume", action="store_true", help="continue from <out>.state if present")
     p.add_argument("--loss-plot", type=Path, help="also write the loss curve as a PNG")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice); results are "
@@ -53,7 +55,7 @@ def run_train(args: argparse.Namespace) -> int:
         bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
         bar.update(0)
 
-    result = train(config, args.data, args.out, resume=args.resume, progress=progress)
+    result = train(config, args.data, args.out, resume=args.resume, progress=progress, init=args.init)
     bar.close()
     out = result.to_json()
     if args.loss_plot:
@@ -80,6 +82,9 @@ def run_info(args: argparse.Namespace) -> int:
         "code_version": meta["code_version"],
         "text_encoder": meta["text_encoder"],
         "prompts": sorted(meta["prompt_embeddings"]),
+        # Task names of the training episodes; None for a checkpoint written before they were recorded.
+        "training_tasks": meta["train"].get("training_tasks"),
+        "init": meta["train"].get("init"),
         "train_steps": meta["train"].get("steps"),
         "train_seconds": meta["train"].get("seconds"),
         "initial_loss": losses[0][1] if losses else None,

@@ -7,6 +7,10 @@ from typing import Literal
 from demodiffusion_core.errors import ValidationError
 
 Objective = Literal["ddim", "flow"]
+Prediction = Literal["epsilon", "sample"]
+
+#: What a checkpoint written before a field existed was trained with.
+LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "clip_sample": 1.0}
 
 
 @dataclass(frozen=True)
@@ -23,6 +27,12 @@ class PolicyConfig:
             n_obs_steps - 1 before it).
         action_dim: 7 joint velocities + gripper closing.
         obs_dim: per-step observation vector size (see `policy.features`).
+        action_normalization: how the action range mapped onto [-1, 1] is chosen:
+            "minmax" or "quantile" (1st..99th percentile; `policy.normalizer`).
+        prediction: what the DDIM network predicts: "epsilon" (the noise) or
+            "sample" (the clean chunk x0). Flow matching always predicts eps - a.
+        clip_sample: DDIM clamps its x0 estimate to [-clip_sample, clip_sample]
+            (normalized units) at every step.
         down_dims: channel widths of the U-Net levels.
         kernel_size: 1-D convolution kernel.
         n_groups: GroupNorm groups.
@@ -43,6 +53,9 @@ class PolicyConfig:
     n_obs_steps: int = 2
     action_dim: int = 8
     obs_dim: int = 28
+    action_normalization: str = "minmax"
+    prediction: str = "epsilon"
+    clip_sample: float = 1.0
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 3
     n_groups: int = 8
@@ -65,6 +78,12 @@ class PolicyConfig:
         for name in ("horizon", "n_obs_steps", "train_timesteps", "inference_steps", "batch_size", "train_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(f"{name}: {getattr(self, name)!r}, expected an integer >= 1")
+        if self.action_normalization not in ("minmax", "quantile"):
+            raise ValidationError(f"action_normalization: {self.action_normalization!r}, expected 'minmax' or 'quantile'")
+        if self.prediction not in ("epsilon", "sample"):
+            raise ValidationError(f"prediction: {self.prediction!r}, expected 'epsilon' or 'sample'")
+        if not self.clip_sample > 0:
+            raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":
             raise ValidationError("inference_steps: more DDIM steps than training timesteps")
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
@@ -76,7 +95,7 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "PolicyConfig":
-        data = dict(data)
+        data = {**LEGACY_FIELDS, **data}
         data["down_dims"] = tuple(data.get("down_dims", cls.down_dims))
         return cls(**data)
 

@@ -22,7 +22,8 @@ from demodiffusion_core.policy.features import history, observation_vector
 class TrainingWindows:
     """Attributes:
     obs: (M, n_obs, 28) float64; actions: (M, H, 8) float64; prompt_index: (M,) int;
-    prompts: the distinct prompts; dataset_hash: sha256 of the episode files.
+    prompts: the distinct prompts; dataset_hash: sha256 of the episode files;
+    tasks: the distinct task names of the episodes (sorted).
     """
 
     obs: np.ndarray
@@ -30,6 +31,7 @@ class TrainingWindows:
     prompt_index: np.ndarray
     prompts: tuple[str, ...]
     dataset_hash: str
+    tasks: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -63,16 +65,18 @@ def load_windows(data_dir: str | Path, horizon: int, n_obs_steps: int) -> Traini
     """All training windows of a dataset folder."""
     files = episode_files(Path(data_dir))
     digest = hashlib.sha256()
-    obs, acts, pidx, prompts = [], [], [], []
+    obs, acts, pidx, prompts, tasks = [], [], [], [], set()
     for f in files:
         digest.update(f.read_bytes())
         with np.load(f, allow_pickle=False) as z:
             frames = observation_vector(z["q"], z["gripper_opening"], z["tcp_pose"], z["object_state"])
             prompt = str(z["prompt"])
+            tasks.add(str(z["task"]))
             actions = np.asarray(z["actions"], dtype=np.float64)
         if prompt not in prompts:
             prompts.append(prompt)
         obs.append(np.stack([history(frames, t, n_obs_steps) for t in range(len(frames))]))
         acts.append(action_chunks(actions, horizon))
         pidx.append(np.full(len(frames), prompts.index(prompt)))
-    return TrainingWindows(np.concatenate(obs), np.concatenate(acts), np.concatenate(pidx), tuple(prompts), digest.hexdigest())
+    return TrainingWindows(np.concatenate(obs), np.concatenate(acts), np.concatenate(pidx), tuple(prompts), digest.hexdigest(),
+                           tuple(sorted(tasks)))

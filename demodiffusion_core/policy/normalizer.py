@@ -1,12 +1,23 @@
-"""Per-dimension affine normalization to [-1, 1], computed from the dataset.
+"""Per-dimension affine normalization, computed from the dataset.
 
-x_norm = (x - center) / half_range, with half_range = (max - min) / 2 (dimensions that
-never vary get half_range 1, so they pass through shifted only). Both directions run
-in float64, so denormalize(normalize(x)) == x to rounding.
+x_norm = (x - center) / half_range, mapping a range [lo, hi] of each dimension onto
+[-1, 1] (dimensions that never vary get half_range 1, so they pass through shifted
+only). Two ways to pick [lo, hi] (`NormalizationMode`):
+
+- "minmax": the data's minimum and maximum;
+- "quantile": its 1st and 99th percentiles (openpi's choice). Values outside stay
+  outside [-1, 1]; a few extreme samples (an expert action at the joint's velocity
+  limit) then no longer set the scale of every other one.
+
+The scale matters for refinement: a noise level k is a noise of fixed size in
+normalized units, so the wider the range, the larger the noise in rad/s, and the
+more of a demonstration's chunk is drowned before denoising starts (DESIGN.md 7).
+Both directions run in float64, so denormalize(normalize(x)) == x to rounding.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -14,6 +25,9 @@ import torch
 from demodiffusion_core.errors import ValidationError
 
 MIN_RANGE = 1e-4
+NormalizationMode = Literal["minmax", "quantile"]
+#: The percentiles of the "quantile" mode.
+QUANTILES = (0.01, 0.99)
 
 
 @dataclass(frozen=True, eq=False)
@@ -24,12 +38,17 @@ class Normalizer:
     half_range: np.ndarray
 
     @classmethod
-    def fit(cls, data: np.ndarray) -> "Normalizer":
-        """From (N, D) samples."""
+    def fit(cls, data: np.ndarray, mode: NormalizationMode = "minmax") -> "Normalizer":
+        """From (N, D) samples; `mode` picks the range mapped onto [-1, 1]."""
         data = np.asarray(data, dtype=np.float64)
         if data.ndim != 2 or len(data) == 0 or not np.all(np.isfinite(data)):
             raise ValidationError(f"normalizer data: shape {data.shape}, expected (N, D) finite with N >= 1")
-        lo, hi = data.min(axis=0), data.max(axis=0)
+        if mode == "minmax":
+            lo, hi = data.min(axis=0), data.max(axis=0)
+        elif mode == "quantile":
+            lo, hi = np.quantile(data, QUANTILES, axis=0)
+        else:
+            raise ValidationError(f"normalization mode: {mode!r}, expected 'minmax' or 'quantile'")
         half = (hi - lo) / 2
         half = np.where(half < MIN_RANGE, 1.0, half)
         return cls((hi + lo) / 2, half)

@@ -101,7 +101,8 @@ class DiffusionPolicy(nn.Module):
             t = torch.randint(0, self.config.train_timesteps, (B,), generator=generator)
             abar = self.alphas_cumprod[t].float()[:, None, None]
             x_t = abar.sqrt() * actions_norm + (1 - abar).sqrt() * eps
-            return torch.mean((self.net(x_t, t, cond) - eps) ** 2)
+            target = eps if self.config.prediction == "epsilon" else actions_norm
+            return torch.mean((self.net(x_t, t, cond) - target) ** 2)
         t = torch.rand((B,), generator=generator)
         x_t = t[:, None, None] * eps + (1 - t[:, None, None]) * actions_norm
         return torch.mean((self.net(x_t, t * self.config.train_timesteps, cond) - (eps - actions_norm)) ** 2)
@@ -177,9 +178,11 @@ class DiffusionPolicy(nn.Module):
             abar = self.alphas_cumprod.float()
             x = eps if a is None else abar[ts[0]].sqrt() * a + (1 - abar[ts[0]]).sqrt() * eps
             for i, t in enumerate(ts):
-                eps_hat = self.net(x, torch.full((B,), int(t)), cond)
+                out = self.net(x, torch.full((B,), int(t)), cond)
+                if c.prediction == "sample":  # the same update, from the network's x0
+                    out = (x - abar[t].sqrt() * out) / (1 - abar[t]).sqrt()
                 abar_prev = abar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0)
-                x = ddim_step(x, eps_hat, abar[t], abar_prev)
+                x = ddim_step(x, out, abar[t], abar_prev, clip=c.clip_sample)
             return x
         times = flow_times(S)[S - n :]
         t0 = float(times[0])

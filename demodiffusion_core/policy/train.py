@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from demodiffusion_core.atomic import atomic_write
+from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.checkpoint import save_checkpoint
 from demodiffusion_core.policy.config import PolicyConfig
 from demodiffusion_core.policy.data import TrainingWindows, load_windows
@@ -49,10 +50,40 @@ class TrainResult:
 def build_policy(config: PolicyConfig, windows: TrainingWindows, encoder: PromptEncoder | None = None) -> DiffusionPolicy:
     """A fresh policy with normalizers fitted on the windows and the prompts embedded."""
     obs_norm = Normalizer.fit(windows.obs.reshape(-1, windows.obs.shape[-1]))
-    act_norm = Normalizer.fit(windows.actions.reshape(-1, windows.actions.shape[-1]))
+    act_norm = Normalizer.fit(windows.actions.reshape(-1, windows.actions.shape[-1]), config.action_normalization)
     embeddings = (encoder or PromptEncoder()).encode(list(windows.prompts))
     torch.manual_seed(config.seed)
     return DiffusionPolicy(config, obs_norm, act_norm, dict(zip(windows.prompts, embeddings)))
+
+
+#: The training-budget fields a fine-tuning run takes from its own config; the rest
+#: (network, objective, normalization) comes from the checkpoint it starts from.
+BUDGET_FIELDS = ("batch_size", "learning_rate", "weight_decay", "train_steps", "warmup_steps", "ema_decay", "seed",
+                 "log_every")
+
+
+def init_policy(init: str | os.PathLike, config: PolicyConfig, windows: TrainingWindows,
+                encoder: PromptEncoder | None = None) -> DiffusionPolicy:
+    """A policy to fine-tune: the weights, normalizers and prompt embeddings of the
+    checkpoint `init`, with `config`'s training budget, and the windows' new prompts
+    embedded. The checkpoint's normalizers are kept, so its noise levels keep their
+    meaning in rad/s."""
+    from demodiffusion_core.policy.checkpoint import load_policy
+
+    base, _ = load_policy(init)
+    c = base.config
+    if (windows.obs.shape[1:], windows.actions.shape[1:]) != ((c.n_obs_steps, c.obs_dim), (c.horizon, c.action_dim)):
+        raise ValidationError(f"--init {init}: the checkpoint takes observations ({c.n_obs_steps}, {c.obs_dim}) and "
+                              f"chunks ({c.horizon}, {c.action_dim}); the data give {windows.obs.shape[1:]} and "
+                              f"{windows.actions.shape[1:]}")
+    tuned = c.with_(**{name: getattr(config, name) for name in BUDGET_FIELDS})
+    new = [p for p in windows.prompts if p not in base.prompt_embeddings]
+    embeddings = dict(base.prompt_embeddings)
+    if new:
+        embeddings.update(zip(new, (encoder or PromptEncoder()).encode(new)))
+    policy = DiffusionPolicy(tuned, base.obs_normalizer, base.action_normalizer, embeddings)
+    policy.load_state_dict(base.state_dict())
+    return policy
 
 
 def _lr_factor(step: int, config: PolicyConfig) -> float:
@@ -77,6 +108,7 @@ def train(
     checkpoint_every: int = 500,
     progress: Callable[[int, float], None] | None = None,
     encoder: PromptEncoder | None = None,
+    init: str | os.PathLike | None = None,
 ) -> TrainResult:
     """Train a policy on a dataset folder and write its checkpoint to `out`.
 
@@ -88,13 +120,16 @@ def train(
         checkpoint_every: steps between training-state saves.
         progress: called as progress(step, loss) after every step.
         encoder: prompt encoder (shared across calls in tests).
+        init: fine-tune this checkpoint instead of starting from random weights
+            (`init_policy`); `config` then gives only the training budget.
     """
     torch.use_deterministic_algorithms(True)
     start_time = time.perf_counter()
     out = Path(out)
     state_path = out.with_name(out.name + ".state")
     windows = load_windows(data_dir, config.horizon, config.n_obs_steps)
-    policy = build_policy(config, windows, encoder)
+    policy = init_policy(init, config, windows, encoder) if init else build_policy(config, windows, encoder)
+    config = policy.config
     ema = copy.deepcopy(policy)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: _lr_factor(s, config))
@@ -141,7 +176,8 @@ def train(
                         "step": step, "seconds": seconds}
             atomic_write(state_path, lambda f: torch.save(snapshot, f))
     seconds = elapsed_before + time.perf_counter() - start_time
-    record = {"steps": step, "seconds": seconds, "losses": [list(x) for x in losses], "examples": len(windows)}
+    record = {"steps": step, "seconds": seconds, "losses": [list(x) for x in losses], "examples": len(windows),
+              "training_tasks": list(windows.tasks), "init": str(init) if init else None}
     save_checkpoint(ema, out, dataset_hash=windows.dataset_hash, train_record=record)
     state_path.unlink(missing_ok=True)
     return TrainResult(losses[0][1], losses[-1][1], step, seconds, str(out), tuple(losses))
