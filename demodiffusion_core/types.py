@@ -123,6 +123,20 @@ class HandTrajectory:
         return HandTrajectory(**fields)  # type: ignore[arg-type]
 
 
+#: The tool offset for the Franka Panda hand, metres along the tool axes (x, y, z): the
+#: one constant a user sets once for this gripper, for every task and every person (the
+#: authors set theirs once, 0.062 m, for their Robotiq 2F-85). Why 0.12 m along the
+#: approach axis: the Panda holds an object at its TCP, midway between its finger pads;
+#: a person holds a small object between the thumb pad and the finger pads, and for the
+#: typical adult hand of the hand model (`sim.hand_model.HandShape()`, bone lengths
+#: from the release demo) that pinch point (B + C) / 2 lies 0.116-0.129 m in front of
+#: the wrist keypoint along the retargeting approach axis for apertures |B - C| of
+#: 3-6.4 cm (0.121 m at 4 cm; x and y offsets below 0.1 mm), so the TCP goes there.
+#: It is derived from the hand and the gripper, not fitted to any result; hands that
+#: are larger or smaller, or grasp with the palm or the fingers' middle, miss it.
+PANDA_TOOL_OFFSET: tuple[float, float, float] = (0.0, 0.0, 0.12)
+
+
 @dataclass(frozen=True)
 class RetargetParams:
     """How a hand becomes a gripper pose and opening (DESIGN.md section 2).
@@ -134,7 +148,8 @@ class RetargetParams:
         close_threshold: the gripper is commanded closed when the normalized opening
             |B - C| / max_width is below this fraction (paper: 0.8).
         tool_offset: (3,) metres, added to the wrist position along the tool axes to
-            give the TCP position. The paper puts the end effector at the wrist (0).
+            give the TCP position. The paper puts the end effector at the wrist (0);
+            `PANDA_TOOL_OFFSET` is the constant for the Panda hand.
         smoothing: keypoint filter before retargeting: "none", "ema" (the authors',
             alpha 0.1; it lags) or "zero-phase" (forward-backward Butterworth; the
             default, no lag).

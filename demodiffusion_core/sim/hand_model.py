@@ -20,6 +20,8 @@ Public API:
         retargeting frame (wrist at the origin, identity rotation).
     hand_keypoints(wrist_pose (4, 4), aperture_m, shape, flexion) -> (21, 3)
         keypoints in the frame of wrist_pose's parent.
+    palm_frame_keypoints(closure, shape, flexion) -> (21, 3) keypoints in the palm
+        (anatomical) frame at a finger closure in [0, 1].
     CHAINS: keypoint indices of each finger's chain (wrist 0 to tip), FINGERS their
         names.
 
@@ -179,7 +181,11 @@ def _anatomical_keypoints(c: float, shape: HandShape, flexion: FingerFlexion) ->
     """(21, 3) keypoints of the hand at closure c in its anatomical frame.
 
     Anatomical frame: origin at the wrist, axis 0 forward (wrist -> middle MCP),
-    axis 1 radial (towards the thumb), axis 2 palmar (the side the fingers curl to).
+    axis 1 ulnar (towards the little finger), axis 2 palmar (the side the fingers
+    curl to): a right-handed frame in which these keypoints are a *right* hand
+    (forward x ulnar = palmar, as in the release demo's right hand). The chains are
+    built with axis 1 radial and mirrored at the end (built unmirrored, the hand was
+    a left hand: its fingers curled to forward x radial).
     """
     bones = shape.bone_lengths()
     fwd, rad, palm = np.eye(3)
@@ -215,7 +221,21 @@ def _anatomical_keypoints(c: float, shape: HandShape, flexion: FingerFlexion) ->
         direction = np.cos(ang) * t0 + np.sin(ang) * n_t
         pts.append(pts[-1] + bones[0, seg + 1] * direction)
     kp[list(CHAINS[0][1:])] = pts
+    kp[:, 1] *= -1.0  # radial -> ulnar: the right hand (see the docstring)
     return kp
+
+
+def palm_frame_keypoints(closure: float, shape: HandShape, flexion: FingerFlexion | None = None) -> np.ndarray:
+    """(21, 3) keypoints at finger closure `closure` in [0, 1] in the palm frame.
+
+    Palm frame (the anatomical frame): origin at the wrist keypoint, x forward (wrist
+    -> middle MCP), y ulnar (towards the little finger), z palmar (the side the
+    fingers curl to); right-handed, and the keypoints are a right hand. The palm
+    keypoints (0, 1, 5, 9, 13, 17) do not move with the closure.
+    """
+    if not (np.isfinite(closure) and 0.0 <= closure <= 1.0):
+        raise ValidationError(f"closure: {closure!r}, expected a fraction in [0, 1]")
+    return _anatomical_keypoints(float(closure), shape, flexion or FingerFlexion())
 
 
 def _aperture(kp: np.ndarray) -> float:

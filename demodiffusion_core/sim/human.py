@@ -60,8 +60,15 @@ from demodiffusion_core.sim.hand_model import (
     hand_keypoints,
     sample_hand_shape,
 )
+from demodiffusion_core.retarget.gripper import finger_points, gripper_frames
+from demodiffusion_core.sim.hand_model import palm_frame_keypoints
+from demodiffusion_core.sim.human_strategies import HAND_POINTS, HumanStrategy, strategy_for
 from demodiffusion_core.sim.task import Keyframe, Layout, Task, TaskEnv
-from demodiffusion_core.types import NUM_KEYPOINTS, HandTrajectory
+from demodiffusion_core.types import NUM_KEYPOINTS, PANDA_TOOL_OFFSET, HandTrajectory
+
+#: `HumanDemoParams.strategy` values: "person" (the task's human strategy) and
+#: "robot_plan" (the robot expert's keyframes with a hand attached).
+STRATEGY_KINDS = ("person", "robot_plan")
 
 # Public API: this module's demo synthesis (HumanDemo, HumanDemoParams, human_timing,
 # retarget_tool_offset, synthesize_demo) plus the hand model's public names, re-exported
@@ -189,6 +196,9 @@ class HumanDemoParams:
     glitch_sigma_m: float = 0.015
     dropout_prob: float = 0.005
     frame_dropout_prob: float = 0.01
+    strategy: str = "person"
+    calibration_error_m: float = 0.0
+    calibration_error_rad: float = 0.0
 
     def __post_init__(self) -> None:
         def nonneg(name: str) -> None:
@@ -203,8 +213,10 @@ class HumanDemoParams:
 
         for name in ("wrist_back", "grasp_jitter_m", "rotation_jitter_rad", "min_segment_s", "start_hold_s",
                      "end_hold_s", "finger_motion_s", "noise_sigma_m", "noise_correlation_s", "glitch_rate_hz",
-                     "glitch_sigma_m"):
+                     "glitch_sigma_m", "calibration_error_m", "calibration_error_rad"):
             nonneg(name)
+        if self.strategy not in STRATEGY_KINDS:
+            raise ValidationError(f"strategy: {self.strategy!r}, expected one of {list(STRATEGY_KINDS)}")
         for name in ("rate_hz", "peak_speed_m_s", "peak_angular_speed_rad_s", "speed",
                      "open_aperture_m", "grasp_aperture_m"):
             positive(name)
@@ -242,15 +254,15 @@ class HumanDemoParams:
         return np.array([self.lateral_offset[0], self.lateral_offset[1], self.wrist_back])
 
 
-def retarget_tool_offset(params: HumanDemoParams) -> np.ndarray:
-    """(3,) the `RetargetParams.tool_offset` that maps the human wrist to the nominal
-    grasp point, so that retargeting puts the TCP where the human grasps.
+def retarget_tool_offset(params: HumanDemoParams | None = None) -> np.ndarray:
+    """(3,) the `RetargetParams.tool_offset` to retarget any synthetic human with: the
+    one Panda constant `types.PANDA_TOOL_OFFSET`, whatever the human or the task.
 
-    With no per-demo jitter and no rotation offset, retargeting a clean demo with this
-    offset recovers the robot plan; the random jitter (`HumanDemo.grasp_point`) is
-    what a user cannot know.
+    `params` is accepted and ignored: the offset is a property of the gripper and of
+    a typical hand, set once, not of one demo (until issue 12 it was this human's
+    exact grasp point, which handed retargeting what no user can know).
     """
-    return params.grasp_point()
+    return np.array(PANDA_TOOL_OFFSET, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- demo
@@ -297,6 +309,12 @@ class HumanDemo:
     grasp_point: np.ndarray
     rotation_offset: np.ndarray
     warped_time: np.ndarray
+    strategy: str = "robot_plan"
+    description: str = "the robot expert's plan with the hand's grasp point on the TCP"
+    hand_point: str = ""
+    palm_poses: np.ndarray | None = None
+    contact_frames: np.ndarray | None = None
+    contact_points: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -383,7 +401,7 @@ class _PlanCurve:
                 out[k] = self.poses[0]
                 continue
             a, b = self.poses[i - 1], self.poses[i]
-            s = float(min_jerk(np.array([(tk - self.ends[i - 1]) / (self.ends[i] - self.ends[i - 1])]))[0])
+            s = float(np.clip(min_jerk(np.array([(tk - self.ends[i - 1]) / (self.ends[i] - self.ends[i - 1])]))[0], 0, 1))
             rot = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]])))([s])
             out[k, :3, :3] = rot.as_matrix()[0]
             out[k, :3, 3] = a[:3, 3] + s * (b[:3, 3] - a[:3, 3])
@@ -391,6 +409,19 @@ class _PlanCurve:
 
     def gripper(self, t: np.ndarray) -> np.ndarray:
         return np.asarray(self.grips)[self.segment(np.asarray(t, dtype=np.float64))]
+
+    def value(self, t: np.ndarray) -> np.ndarray:
+        """The keyframes' scalar (a finger closure) interpolated with the same
+        minimum-jerk law as the pose, segment by segment."""
+        t = np.asarray(t, dtype=np.float64)
+        seg = self.segment(t)
+        grips = np.asarray(self.grips)
+        out = np.full(len(t), grips[0])
+        moving = seg > 0
+        i = seg[moving]
+        u = (t[moving] - self.ends[i - 1]) / (self.ends[i] - self.ends[i - 1])
+        out[moving] = grips[i - 1] + min_jerk(u) * (grips[i] - grips[i - 1])
+        return out
 
     def aperture(self, t: np.ndarray, open_m: float, grasp_m: float, motion_s: float) -> np.ndarray:
         """Finger aperture: minimum-jerk transitions starting at each gripper change."""
@@ -449,14 +480,60 @@ def _glitch_mask(n: int, rate_hz: float, params: HumanDemoParams, rng: np.random
     return mask
 
 
+def _capture(clean: np.ndarray, params: HumanDemoParams, rng: np.random.Generator) -> HandTrajectory:
+    """The tracked hand: calibration error (a rigid transform, off by default), AR(1)
+    tracking noise, glitch bursts, keypoint and frame dropouts."""
+    n = len(clean)
+    measured = clean
+    if params.calibration_error_m > 0 or params.calibration_error_rad > 0:
+        measured = calibration_error(clean, params.calibration_error_m, params.calibration_error_rad,
+                                     np.random.default_rng(rng.integers(1 << 63)))
+    noisy = measured + _tracking_noise(clean.shape, params, rng)
+    glitch = _glitch_mask(n, params.rate_hz, params, rng)
+    noisy[glitch] += rng.normal(0.0, 1.0, (int(glitch.sum()), NUM_KEYPOINTS, 3)) * params.glitch_sigma_m
+    valid = rng.random((n, NUM_KEYPOINTS)) >= params.dropout_prob
+    valid &= (rng.random(n) >= params.frame_dropout_prob)[:, None]
+    noisy[~valid] = np.nan
+    return HandTrajectory(noisy, valid, np.arange(n) / params.rate_hz, params.rate_hz, "right")
+
+
+#: Centre of the rig's working volume (m, robot base frame) about which a calibration
+#: rotation error turns the tracked hand: the middle of the tasks' objects, 10 cm up.
+RIG_CENTRE_M = (0.50, -0.05, 0.10)
+#: Size of a calibration error like the authors' own (per axis, metres): their release
+#: rig (camera.yaml, `mv_shift`) carries hand-made corrections of the four camera
+#: positions of 0.3, 3.7, 5.0 and 5.2 cm (RMS 2.3 cm per axis and camera); a point
+#: triangulated from four views with independent errors of that size is off by about
+#: 2.3 / sqrt(4) = 1.2 cm. Use it as `calibration_error_m`; the default is 0 (off).
+RELEASE_CALIBRATION_ERROR_M = 0.012
+
+
+def calibration_error(keypoints: np.ndarray, sigma_m: float, sigma_rad: float,
+                      rng: np.random.Generator) -> np.ndarray:
+    """(T, 21, 3) the keypoints seen through a mis-calibrated rig: one rigid transform
+    for the whole demo, a rotation ~ N(0, sigma_rad) per axis about `RIG_CENTRE_M` and
+    a translation ~ N(0, sigma_m) per axis (what an extrinsic error of the whole rig
+    relative to the robot does to triangulated points)."""
+    R = Rotation.from_rotvec(rng.normal(0.0, 1.0, 3) * sigma_rad).as_matrix()
+    shift = rng.normal(0.0, 1.0, 3) * sigma_m
+    centre = np.asarray(RIG_CENTRE_M)
+    return (keypoints - centre) @ R.T + centre + shift
+
+
 def synthesize_demo(
     task: Task, params: HumanDemoParams | None = None, rng: np.random.Generator | None = None,
     layout: Layout | None = None,
 ) -> HumanDemo:
     """A synthetic human performing `task` in `layout` (default: its nominal scene).
 
+    With `params.strategy == "person"` (the default) the hand does what the task's
+    human strategy says (`sim.human_strategies`): its own contacts, orientation, finger
+    posture and approach, at a person's pace; a task without a strategy (a test's toy
+    task) and `strategy == "robot_plan"` replay the robot expert's keyframes with the
+    hand's grasp point on the TCP instead.
+
     Args:
-        task: any Task; its scripted expert plan is what the human does.
+        task: any Task.
         params: the human and capture model (default `HumanDemoParams()`).
         rng: the only source of randomness (default seed 0); same seed, same demo.
         layout: the scene; default `task.nominal_layout()`.
@@ -470,6 +547,84 @@ def synthesize_demo(
     params = params or HumanDemoParams()
     rng = rng if rng is not None else np.random.default_rng(0)
     layout = layout or task.nominal_layout()
+    strategy = strategy_for(task.name) if params.strategy == "person" else None
+    if strategy is None:
+        return _robot_plan_demo(task, params, rng, layout)
+    return _person_demo(task, strategy, params, rng, layout)
+
+
+def _person_demo(task: Task, strategy: HumanStrategy, params: HumanDemoParams, rng: np.random.Generator,
+                 layout: Layout) -> HumanDemo:
+    shape = params.shape if params.shape is not None else sample_hand_shape(rng)
+    env = TaskEnv(task, layout)
+    try:
+        env.reset()
+        plan = strategy.plan(task, env, shape)
+    finally:
+        env.close()
+    start = plan.start
+    raw = [Keyframe(k.palm_pose, k.closure, k.duration) for k in plan.keyframes]
+    keyframes = human_timing(start.palm_pose, raw, params, start.closure)
+    # Contacts: each plan keyframe's end time (the holds human_timing adds at both ends
+    # shift them by the start hold).
+    offset = 1 if params.start_hold_s > 0 else 0
+    ends = np.cumsum([k.duration for k in keyframes])
+    contact_frames, contact_points = [], []
+    for j, k in enumerate(plan.keyframes):
+        if k.contact is not None:
+            contact_frames.append(int(round(ends[j + offset] * params.rate_hz)))
+            contact_points.append(k.contact)
+
+    # Per-demo jitter: the hand lands a little off the strategy's point and turned a
+    # little (a person does not repeat a contact exactly), about the hand point.
+    jitter_shift = rng.normal(0.0, 1.0, 3) * params.grasp_jitter_m
+    jitter_rot = Rotation.from_rotvec(rng.normal(0.0, 1.0, 3) * params.rotation_jitter_rad).as_matrix()
+
+    curve = _PlanCurve(start.palm_pose, start.closure, keyframes)
+    n = int(round(curve.total * params.rate_hz)) + 1
+    tau = _time_warp(n, params.rate_hz, params.warp_amplitude, rng)
+    palm = curve.pose(tau)
+    closure = np.clip(curve.value(tau), 0.0, 1.0)
+
+    uniq, inverse = np.unique(np.round(closure, 9), return_inverse=True)
+    local = np.stack([palm_frame_keypoints(float(c), shape, plan.flexion) for c in uniq])[inverse.reshape(-1)]
+    point_local = np.stack([HAND_POINTS[plan.hand_point](kp) for kp in local])
+    # Palm rotation R' = R J, position chosen so that the hand point moves by the shift only.
+    R = palm[:, :3, :3] @ jitter_rot
+    p = (palm[:, :3, 3] + np.einsum("tij,tj->ti", palm[:, :3, :3], point_local)
+         - np.einsum("tij,tj->ti", R, point_local) + jitter_shift)
+    palm_j = palm.copy()
+    palm_j[:, :3, :3], palm_j[:, :3, 3] = R, p
+    clean = np.einsum("tij,tkj->tki", R, local) + p[:, None]
+
+    A, B, C = finger_points(clean, "all-fingers")
+    wrist_R, ok = gripper_frames(A, B, C)
+    if not np.all(ok):
+        raise ValidationError(f"task {task.name!r}: the strategy's hand has collinear wrist/thumb/finger tips")
+    wrist = np.tile(np.eye(4), (n, 1, 1))
+    wrist[:, :3, :3], wrist[:, :3, 3] = wrist_R, A
+    aperture = np.linalg.norm(B - C, axis=-1)
+    tcp = wrist.copy()
+    tcp[:, :3, 3] = A + np.einsum("tij,j->ti", wrist_R, retarget_tool_offset())
+
+    hand = _capture(clean, params, rng)
+    grasp_point = HAND_POINTS[plan.hand_point](palm_frame_keypoints(float(np.max(closure)), shape, plan.flexion))
+    cf = np.asarray(contact_frames, dtype=int)
+    cp = np.asarray(contact_points, dtype=np.float64).reshape(-1, 3) + jitter_shift
+    for arr in (tcp, closure, aperture, wrist, clean, grasp_point, jitter_rot, tau, palm_j, cf, cp):
+        arr.setflags(write=False)
+    return HumanDemo(
+        hand=hand, layout=layout, params=params, task_name=task.name, shape=shape,
+        keyframes=tuple(keyframes), start_pose=np.array(start.palm_pose), tcp_poses=tcp, gripper=closure,
+        aperture=aperture, wrist_poses=wrist, clean_keypoints=clean, grasp_point=grasp_point,
+        rotation_offset=jitter_rot, warped_time=tau, strategy=plan.strategy, description=plan.description,
+        hand_point=plan.hand_point, palm_poses=palm_j, contact_frames=cf, contact_points=cp,
+    )
+
+
+def _robot_plan_demo(task: Task, params: HumanDemoParams, rng: np.random.Generator, layout: Layout) -> HumanDemo:
+    """The robot expert's keyframes with the hand's grasp point on the TCP (the
+    synthetic human before issue 12; kept for tasks without a human strategy)."""
     env = TaskEnv(task, layout)
     try:
         obs = env.reset()
@@ -506,15 +661,7 @@ def synthesize_demo(
     uniq, inverse = np.unique(np.round(aperture, 12), return_inverse=True)
     local = np.stack([canonical_hand(a, shape, flexion) for a in uniq])[inverse.reshape(-1)]
     clean = np.einsum("tij,tkj->tki", wrist[:, :3, :3], local) + wrist[:, None, :3, 3]
-
-    # Capture.
-    noisy = clean + _tracking_noise(clean.shape, params, rng)
-    glitch = _glitch_mask(n, params.rate_hz, params, rng)
-    noisy[glitch] += rng.normal(0.0, 1.0, (int(glitch.sum()), NUM_KEYPOINTS, 3)) * params.glitch_sigma_m
-    valid = rng.random((n, NUM_KEYPOINTS)) >= params.dropout_prob
-    valid &= (rng.random(n) >= params.frame_dropout_prob)[:, None]
-    noisy[~valid] = np.nan
-    hand = HandTrajectory(noisy, valid, np.arange(n) / params.rate_hz, params.rate_hz, "right")
+    hand = _capture(clean, params, rng)
 
     for arr in (tcp, grip, aperture, wrist, clean, grasp_point, rot_off, tau):
         arr.setflags(write=False)

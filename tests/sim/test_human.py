@@ -25,7 +25,7 @@ from demodiffusion_core.sim.human import (
     sample_hand_shape,
     synthesize_demo,
 )
-from demodiffusion_core.types import HandTrajectory, RetargetParams
+from demodiffusion_core.types import PANDA_TOOL_OFFSET, HandTrajectory, RetargetParams
 from tests.sim.toy_task import PickBox
 
 
@@ -34,8 +34,10 @@ CLEAN = HumanDemoParams(shape=HandShape()).clean()
 
 
 def exact_retarget(hand, params):
+    """Retarget with the robot-plan human's own grasp point as the tool offset (what
+    recovers its plan exactly; no user knows it: the product uses PANDA_TOOL_OFFSET)."""
     return retarget(hand, RetargetParams(smoothing="none", outlier_threshold=0.0,
-                                         tool_offset=tuple(retarget_tool_offset(params))))
+                                         tool_offset=tuple(params.grasp_point())))
 
 
 def rotation_deg(Ra, Rb):
@@ -182,7 +184,9 @@ def test_grasp_geometry_wrist_behind_grasp_point_and_rotation_offset():
     R_off = Rotation.from_rotvec(rot).as_matrix()
     np.testing.assert_allclose(out.tcp_poses[:, :3, :3], demo.tcp_poses[:, :3, :3] @ R_off, atol=1e-9)
     assert rotation_deg(out.tcp_poses[:, :3, :3], demo.tcp_poses[:, :3, :3]).min() > 5.0
-    np.testing.assert_allclose(retarget_tool_offset(params), [0.01, -0.02, params.wrist_back])
+    # Retargeting's tool offset is the one Panda constant, whatever this human's grasp point.
+    np.testing.assert_allclose(retarget_tool_offset(params), PANDA_TOOL_OFFSET)
+    np.testing.assert_allclose(retarget_tool_offset(), PANDA_TOOL_OFFSET)
 
 
 def test_human_pace_is_slower_than_the_robot_and_within_peak_speed(clean_demo):
