@@ -31,6 +31,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from demodiffusion_core.errors import DemoDiffusionError, ValidationError
 from server.errors import PayloadTooLargeError, ServiceError
 from server.schemas import (
+    DEFAULT_NOISE_LEVEL,
     ID_PATTERN,
     CreatedId,
     DemoEditsPatch,
@@ -49,7 +50,9 @@ from server.schemas import (
     SimulatedDemoRequest,
     TaskInfo,
 )
+from server.schemas import RobotReleaseRequest, RobotStatus, RobotStopRequest, RobotStopResult
 from server.service import StudioService
+from server.teleop_api import add_teleop_routes
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 #: Multipart framing and form fields allowed on top of the file size limit.
@@ -147,6 +150,7 @@ def create_app(service: StudioService, *, token: str | None, cors_origins: Seque
                   "simulated rollouts with MCAP logs. Errors are JSON {error, detail}.")
     _install_error_handlers(app)
     _add_routes(app, service)
+    add_teleop_routes(app, service, _ERRORS)
     app.add_middleware(BodyLimitMiddleware, max_bytes=service.config.max_upload_bytes + FORM_OVERHEAD_BYTES)
     if token:
         app.add_middleware(TokenMiddleware, token=token)
@@ -170,11 +174,8 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def request_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        parts = []
-        for e in exc.errors():
-            loc = ".".join(str(x) for x in e.get("loc", ()) if x != "body") or "request"
-            parts.append(f"{loc}: {e.get('msg', 'invalid')}")
-        return _body("validation", "; ".join(parts) or "invalid request", 422)
+        parts = [_validation_text(e) for e in exc.errors()]
+        return _body("validation", "; ".join(dict.fromkeys(parts)) or "invalid request", 422)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -185,6 +186,28 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(Exception)
     async def internal_error(_: Request, exc: Exception) -> JSONResponse:
         return _body("internal", f"{type(exc).__name__}: {exc}", 500)
+
+
+#: Where a request value came from, as pydantic names it (left out of the message).
+_LOCATIONS = ("body", "query", "path", "form", "header")
+
+
+def _validation_text(e: dict) -> str:
+    """One request validation error as a person reads it: the field, what was wrong,
+    what was expected."""
+    loc = ".".join(str(x) for x in e.get("loc", ()) if x not in _LOCATIONS and not isinstance(x, int)) or "request"
+    kind = e.get("type", "")
+    if kind == "json_invalid":
+        reason = (e.get("ctx") or {}).get("error", "")
+        return (f"the request body is not valid JSON{f' ({reason})' if reason else ''}; expected a JSON object "
+                "with Content-Type: application/json")
+    if kind == "finite_number":
+        return f"{loc}: {e.get('input')!r} is not a finite number; expected a number"
+    if kind == "missing":
+        return f"{loc}: missing; this field is required"
+    got = e.get("input")
+    seen = f" (got {got!r})" if isinstance(got, (int, float, str)) and len(repr(got)) <= 40 else ""
+    return f"{loc}: {e.get('msg', 'invalid')}{seen}"
 
 
 def _read_upload(service: StudioService, upload: UploadFile, what: str) -> bytes:
@@ -254,22 +277,26 @@ def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one sho
     def import_demo(file: Annotated[UploadFile, File(description="release (T, 21, 3) .npy or our .npz")],
                     task: Annotated[str, Form(max_length=100)],
                     prompt: Annotated[str | None, Form(max_length=500)] = None,
-                    name: Annotated[str | None, Form(max_length=200)] = None) -> CreatedId:
+                    name: Annotated[str | None, Form(max_length=200)] = None,
+                    force: Annotated[bool, Form(description="store a demo that is only suspicious (e.g. out of the robot's "
+                                                      "reach for most frames), with its warnings")] = False) -> CreatedId:
         data = _read_upload(s, file, "keypoints")
-        return CreatedId(id=s.import_demo(data, file.filename or "upload", task, prompt, name).id)
+        return CreatedId(id=s.import_demo(data, file.filename or "upload", task, prompt, name, force=force).id)
 
     @app.post("/api/demos/from-videos", response_model=JobInfo, status_code=202, responses=_ERRORS)
     def import_from_videos(videos: Annotated[list[UploadFile], File(description="one video per camera, named as in the rig")],
                            rig_id: Annotated[str, Form(pattern=ID_PATTERN)],
                            task: Annotated[str, Form(max_length=100)],
-                           prompt: Annotated[str | None, Form(max_length=500)] = None) -> JobInfo:
+                           prompt: Annotated[str | None, Form(max_length=500)] = None,
+                           force: Annotated[bool, Form(description="store a demo that is only suspicious (e.g. out of the robot's "
+                                                                  "reach for most frames), with its warnings")] = False) -> JobInfo:
         data = {Path(v.filename or f"camera{i}").stem: _read_upload(s, v, "video") for i, v in enumerate(videos)}
-        return s.import_demo_from_videos(data, rig_id, task, prompt)
+        return s.import_demo_from_videos(data, rig_id, task, prompt, force=force)
 
     @app.post("/api/demos/record", response_model=JobInfo, status_code=202, responses=_ERRORS)
     def record_demo(body: RecordDemoRequest) -> JobInfo:
         """Record the rig's connected cameras, then process the recording into a demo."""
-        return s.record_demo_from_cameras(body.rig_id, body.seconds, body.task, body.prompt)
+        return s.record_demo_from_cameras(body.rig_id, body.seconds, body.task, body.prompt, force=body.force)
 
     @app.post("/api/demos/simulated", response_model=JobInfo, status_code=202, responses=_ERRORS)
     def simulated_demo(body: SimulatedDemoRequest) -> JobInfo:
@@ -294,7 +321,8 @@ def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one sho
 
     @app.get("/api/demos/{demo_id}/preview", response_model=Preview, responses=_ERRORS)
     def preview(demo_id: Id,
-                noise_level: Annotated[float, Query(ge=0.0, le=1.0, description="k = s*/S")] = 0.3,
+                noise_level: Annotated[float, Query(ge=0.0, le=1.0, allow_inf_nan=False,
+                                                    description="k = s*/S in [0, 1]")] = DEFAULT_NOISE_LEVEL,
                 method: MethodName = "demodiffusion",
                 seed: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0) -> Preview:
         return s.preview(demo_id, method, noise_level, seed)
@@ -318,6 +346,21 @@ def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one sho
     def rollout_mcap(rollout_id: Id) -> FileResponse:
         return FileResponse(s.rollout_mcap_path(rollout_id), media_type="application/octet-stream",
                             filename=f"{rollout_id}.mcap")
+
+    @app.get("/api/robots", response_model=list[RobotStatus])
+    def list_robots() -> list[RobotStatus]:
+        return [RobotStatus(**r) for r in s.robots.status()]
+
+    @app.post("/api/robot/stop", response_model=RobotStopResult, responses=_ERRORS)
+    def robot_stop(body: RobotStopRequest | None = None) -> RobotStopResult:
+        """E-stop: every robot stops at once and refuses new sessions until released."""
+        return RobotStopResult(**s.robots.estop((body or RobotStopRequest()).reason))
+
+    @app.post("/api/robot/release", response_model=list[RobotStatus], responses=_ERRORS)
+    def robot_release(body: RobotReleaseRequest) -> list[RobotStatus]:
+        """Release one robot's e-stop latch (an explicit act, as on the hardware button)."""
+        s.robots.release_estop(body.robot)
+        return [RobotStatus(**r) for r in s.robots.status()]
 
     @app.get("/api/jobs", response_model=list[JobInfo])
     def list_jobs() -> list[JobInfo]:

@@ -22,6 +22,8 @@ ID_PATTERN = r"^[a-z]{2,8}-[0-9a-f]{12}$"
 JobKind = Literal["process-demo", "record-demo", "simulate-demo", "calibrate", "rollout", "eval", "seed-examples"]
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 MethodName = Literal["kinematic", "policy", "demodiffusion"]
+#: The noise level k a preview and a rollout use when none is given (one default for both).
+DEFAULT_NOISE_LEVEL = 0.4
 DemoSource = Literal["release-npy", "npz", "simulated", "videos", "cameras"]
 
 
@@ -137,6 +139,9 @@ class DemoInfo(_Model):
     edits: DemoEdits
     created_at: str
     summary: dict[str, Any] = Field(default_factory=dict, description="RobotDemo.summary() of the edited demo")
+    warnings: list[str] = Field(default_factory=list, description=(
+        "what looks physically wrong with the edited demo (hand.plausibility: bone lengths, reach); a demo with "
+        "warnings is stored only when the upload said force=true"))
 
 
 class CreatedId(_Model):
@@ -153,14 +158,19 @@ class RecordDemoRequest(_Model):
     seconds: float = Field(gt=0, le=120, description="how long to record, seconds")
     task: str
     prompt: str | None = Field(None, max_length=500)
+    force: bool = Field(False, description="store a demo that is only suspicious (e.g. out of reach), with warnings")
 
 
 class RolloutRequest(_Model):
     demo_id: str = Field(pattern=ID_PATTERN)
     method: MethodName = "demodiffusion"
-    noise_level: float = Field(0.4, ge=0.0, le=1.0)
+    noise_level: float = Field(DEFAULT_NOISE_LEVEL, ge=0.0, le=1.0, allow_inf_nan=False,
+                               description="k = s*/S in [0, 1]")
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    robot: Literal["sim"] = "sim"
+    robot: Literal["sim", "franka"] = Field("sim", description="which robot moves: the simulator, or the Franka "
+                                                     "the studio was started with (--robot franka)")
+    confirmed: bool = Field(False, description="a rollout on a real robot runs only with confirmed = true: the "
+                                               "operator has checked the workspace is clear")
 
 
 class RolloutCreated(_Model):
@@ -235,3 +245,29 @@ class DemoData:
     task: str
     layout: dict
     rig: CameraRig | None = None
+
+
+class RobotStatus(_Model):
+    """One robot the service can move (`server.robots`)."""
+
+    name: str
+    real: bool = Field(description="hardware: rollouts ask for confirmation; no object state")
+    description: str
+    holder: str | None = Field(None, description="the session holding it (rollout, replay, teleop), if any")
+    since: str | None = None
+    estopped: bool = False
+    estop_reason: str | None = None
+    estopped_at: str | None = None
+
+
+class RobotStopRequest(_Model):
+    reason: str = Field("e-stop (API)", max_length=200)
+
+
+class RobotStopResult(_Model):
+    stopped: list[str] = Field(description="robots a session was holding when the e-stop was hit")
+    latched: list[str] = Field(description="every robot: all refuse new sessions until released")
+
+
+class RobotReleaseRequest(_Model):
+    robot: str = Field("sim", max_length=50)

@@ -26,6 +26,7 @@ from demodiffusion_core.checks import check_positive, check_unit_interval
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.hand.io import load_npz, load_release_npy, save_npz
+from demodiffusion_core.hand.plausibility import check_demo, check_hand, check_keypoint_bytes, require_plausible
 from demodiffusion_core.policy.policy import DiffusionPolicy
 from demodiffusion_core.policy.schedules import steps_for_noise_level
 from demodiffusion_core.preview import PreviewPlan, plan_preview
@@ -33,10 +34,13 @@ from demodiffusion_core.preview import preview as run_preview
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.rollout import METHODS, ExecutorConfig
 from demodiffusion_core.types import HandTrajectory, RetargetParams
+from server.episodes import EpisodeStore
 from server.errors import Cancelled, NotFoundError, PayloadTooLargeError
 from server.jobs import JobContext, JobRunner
 from server.prefetch import PreviewPrefetcher
+from server.robots import RobotRegistry, RobotSpec, check_rollout, session_environment
 from server.schemas import (
+    DEFAULT_NOISE_LEVEL,
     DemoData,
     DemoEdits,
     DemoEditsPatch,
@@ -51,6 +55,7 @@ from server.schemas import (
     TaskInfo,
 )
 from server.storage import Storage, check_id, now_iso, read_json, write_json
+from server.teleop import TeleopManager
 
 #: The real release demo shipped with the package, and the task it shows.
 RELEASE_EXAMPLE = ("closelaptop_righthand_3d_keypoints.npy", "close_laptop")
@@ -92,6 +97,9 @@ class ServiceConfig:
     frame_every: int = 4
     viser_port: int | None = None
     prefetch_previews: bool = True
+    #: Robots beside the simulator (`server.robots.RobotSpec`), e.g. the Franka of
+    #: `studio --robot franka --robot-ip IP`.
+    robots: tuple[RobotSpec, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,9 +148,12 @@ def apply_edits(hand: HandTrajectory, edits: DemoEdits) -> HandTrajectory:
     """
     T = hand.num_frames
     keep = T - edits.trim_start - edits.trim_end
+    if T < 2:
+        raise ValidationError(f"the demo has {T} frame; a demonstration is a motion, expected at least 2 frames "
+                              f"(the release demo has 282 at 15 Hz)")
     if keep < 2:
-        raise ValidationError(f"trim_start {edits.trim_start} + trim_end {edits.trim_end} leave {max(keep, 0)} of {T} frames; "
-                              "expected at least 2 frames to remain")
+        raise ValidationError(f"trimming {edits.trim_start} frames at the start and {edits.trim_end} at the end leaves "
+                              f"{max(keep, 0)} of the demo's {T} frames; expected at least 2 frames to remain")
     sl = slice(edits.trim_start, T - edits.trim_end)
     kp, valid, conf = hand.keypoints[sl], hand.valid[sl], hand.confidence[sl]
     hold = int(round(edits.time_offset_s * hand.rate_hz))
@@ -187,6 +198,12 @@ class StudioService:
         self._prefetcher = PreviewPrefetcher(lambda target, n: self._preview_level(target[0], n, target[1]),
                                              self._prefetch_failed)
         self._frames = _LRU(8)
+        #: Which robots exist, their leases and the e-stop (`server.robots`).
+        self.robots = RobotRegistry(config.robots)
+        #: Teleoperation sessions and the episodes they record (`server.teleop`, `server.episodes`).
+        self.episodes = EpisodeStore(config.data_dir)
+        self.teleop = TeleopManager(self.robots, self.episodes, get_policy=lambda: self._get_policy()[:2],
+                                    load_rig=lambda rig_id: self._load_rig(rig_id), camera_sources=camera_sources)
         self._version: str | None = None
         self._started = False
 
@@ -198,6 +215,7 @@ class StudioService:
         from demodiffusion_core.version import code_version
 
         self.storage.open()
+        self.episodes.open()
         self._version = code_version()
         self.jobs.start()
         for data in self.storage.unfinished("rollouts"):
@@ -208,7 +226,9 @@ class StudioService:
             self.jobs.submit("seed-examples", self._seed_examples_job, message="creating the example demos")
 
     def close(self) -> None:
-        """Cancel running jobs, stop the workers, close the index."""
+        """Stop every robot (e-stop), cancel running jobs, stop the workers, close the index."""
+        self.teleop.close()
+        self.robots.close()
         self._prefetcher.close()
         if self._started:
             self.jobs.stop()
@@ -279,16 +299,20 @@ class StudioService:
         return DemoInfo.model_validate(self.storage.get("demos", demo_id, "demo"))
 
     def import_demo(self, data: bytes, filename: str, task: str, prompt: str | None = None,
-                    name: str | None = None) -> DemoInfo:
+                    name: str | None = None, *, force: bool = False) -> DemoInfo:
         """Import keypoints: the authors' release `.npy` (T, 21, 3) or our `.npz`.
 
-        The file is checked, retargeted and stored; nothing is stored if any step fails.
+        The file is checked (format, then physical plausibility: `hand.plausibility`),
+        retargeted and stored; nothing is stored if any step fails. A demo that is only
+        suspicious (e.g. out of reach for most frames) is refused unless `force`, and then
+        stored with its warnings (`DemoInfo.warnings`).
         """
         from demodiffusion_core.sim.tasks import make_task
 
         self._check_size(len(data), filename)
         task_obj = make_task(task)
         label = Path(filename or "upload").name or "upload"
+        check_keypoint_bytes(data, label)
         if data[:2] == b"PK":
             hand, _ = load_npz(data, label=label)
             source, input_name = "npz", "input.npz"
@@ -297,10 +321,11 @@ class StudioService:
             source, input_name = "release-npy", "input.npy"
         return self._create_demo(hand, lambda path: atomic_write(path, lambda f: f.write(data)), input_name,
                                  source=source, task=task_obj.name, prompt=prompt or task_obj.prompt,
-                                 name=name or Path(label).stem, tool_offset=(0.0, 0.0, 0.0), layout=None)
+                                 name=name or Path(label).stem, tool_offset=(0.0, 0.0, 0.0), layout=None,
+                                 force=force)
 
     def import_demo_from_videos(self, videos: dict[str, bytes], rig_id: str, task: str,
-                                prompt: str | None = None) -> JobInfo:
+                                prompt: str | None = None, *, force: bool = False) -> JobInfo:
         """Multi-view videos of a hand (view name = rig camera name) -> a demo, as a job
         (`capture.process.process_demo` with MediaPipe per view, then triangulation and
         filtering); the job's result is `{"demo_id": ...}`. The videos, the rig and the
@@ -334,7 +359,8 @@ class StudioService:
                         path.rename(folder / "videos" / path.name)
 
                 return self._demo_from_views(ctx, rig, rig_id, paths, task_obj.name, prompt, source="videos",
-                                             name=f"{task_obj.name} (videos, {len(paths)} views)", keep=keep)
+                                             name=f"{task_obj.name} (videos, {len(paths)} views)", keep=keep,
+                                             force=force)
             finally:
                 shutil.rmtree(scratch, ignore_errors=True)
 
@@ -344,7 +370,8 @@ class StudioService:
         return self.jobs.submit("process-demo", job, job_id=job_id, on_skip=skipped,
                                 message=f"queued: {len(videos)} videos of {task_obj.name}")
 
-    def record_demo_from_cameras(self, rig_id: str, seconds: float, task: str, prompt: str | None = None) -> JobInfo:
+    def record_demo_from_cameras(self, rig_id: str, seconds: float, task: str, prompt: str | None = None, *,
+                                 force: bool = False) -> JobInfo:
         """Record the connected cameras of rig `rig_id` for `seconds`, then process the
         recording as videos (MediaPipe per view, triangulation, filtering) into a demo; a
         job whose result is `{"demo_id", "views", "notes"}`. The MCAP recording is kept in
@@ -382,7 +409,7 @@ class StudioService:
                 return self._demo_from_views(
                     ctx, rig, rig_id, views, task_obj.name, prompt, source="cameras",
                     name=f"{task_obj.name} (cameras, {len(views)} views)",
-                    keep=lambda folder: path.rename(folder / "recording.mcap"), start=0.4)
+                    keep=lambda folder: path.rename(folder / "recording.mcap"), start=0.4, force=force)
             finally:
                 shutil.rmtree(scratch, ignore_errors=True)
 
@@ -395,7 +422,7 @@ class StudioService:
 
     def _demo_from_views(self, ctx: JobContext, rig: CameraRig, rig_id: str, views: dict, task: str,
                          prompt: str | None, *, source: str, name: str, keep: Callable[[Path], None],
-                         start: float = 0.0) -> dict:
+                         start: float = 0.0, force: bool = False) -> dict:
         """Per-view MediaPipe, triangulation and filtering of `views` (name -> video path or
         opener), then a new demo that keeps the inputs (`keep(folder)`), the rig and the
         processing report."""
@@ -417,7 +444,7 @@ class StudioService:
 
         info = self._create_demo(hand, lambda path: save_npz(hand, path), "input.npz", source=source, task=task,
                                  prompt=prompt or make_task(task).prompt, name=name, tool_offset=(0.0, 0.0, 0.0),
-                                 layout=None, extras=extras, meta_extra={"rig_id": rig_id})
+                                 layout=None, extras=extras, meta_extra={"rig_id": rig_id}, force=force)
         return {"demo_id": info.id, "views": sorted(views), "notes": list(report.notes)}
 
     def create_simulated_demo(self, task: str, seed: int) -> JobInfo:
@@ -475,7 +502,8 @@ class StudioService:
         return DemoData(info=info, hand=d.hand, robot_demo=d.robot_demo, task=d.meta["task"], layout=d.meta["layout"],
                         rig=rig)
 
-    def preview(self, demo_id: str, method: str = "demodiffusion", noise_level: float = 0.3, seed: int = 0) -> Preview:
+    def preview(self, demo_id: str, method: str = "demodiffusion", noise_level: float = DEFAULT_NOISE_LEVEL,
+                seed: int = 0) -> Preview:
         """Retargeted vs refined TCP paths of the demo in its scene (see core `preview`).
         method "kinematic" forces k = 0, "policy" k = 1. A preview depends on k only
         through n = round(S k) denoising steps, so it is reused per (demo version, n,
@@ -501,7 +529,7 @@ class StudioService:
         """Seeds whose base-policy (k = 1) paths make the faint prior cloud of a preview."""
         return [seed + i for i in range(PRIOR_SAMPLES)]
 
-    def prefetch_previews(self, demo_id: str, seed: int = 0, noise_level: float = 0.4) -> int:
+    def prefetch_previews(self, demo_id: str, seed: int = 0, noise_level: float = DEFAULT_NOISE_LEVEL) -> int:
         """Compute, in idle time, the previews of every noise level of this demo and seed,
         nearest to `noise_level` first, then the base-policy paths of the next seeds (the
         prior cloud, `Preview.policy_samples`); replaces an earlier request. Returns how
@@ -566,8 +594,9 @@ class StudioService:
 
     def _create_demo(self, hand: HandTrajectory, write_input, input_name: str, *, source: str, task: str,  # noqa: ANN001
                      prompt: str, name: str, tool_offset: tuple[float, float, float], layout: dict | None,
-                     extras=None, meta_extra: dict | None = None) -> DemoInfo:  # noqa: ANN001
-        """Retarget (which validates), then store folder + index row; nothing on failure."""
+                     extras=None, meta_extra: dict | None = None, force: bool = False) -> DemoInfo:  # noqa: ANN001
+        """Check plausibility, retarget (which validates), then store folder + index row;
+        nothing on failure. Impossible input is refused; suspicious input unless `force`."""
         from demodiffusion_core.sim.task import layout_to_dict
         from demodiffusion_core.sim.tasks import make_task
 
@@ -580,7 +609,11 @@ class StudioService:
                 "tool_offset": list(tool_offset), "layout": layout} | (meta_extra or {})
         edits = DemoEdits()
         edited = apply_edits(hand, edits)
+        require_plausible(check_hand(edited), force=True, what=meta["name"])  # the impossible, before any IK
         robot_demo = retarget_to_robot(edited, self._retarget_params(meta, edits), self._solver())
+        warnings = require_plausible(check_demo(edited, robot_demo.ik.reachable), force=force, what=meta["name"])
+        if warnings:
+            meta["forced"] = {"at": created, "warnings": list(warnings)}
         derived = _Derived(meta, edits, edited, robot_demo)
         info = self._demo_info(derived, demo_id, created)
         with self._write_lock:
@@ -654,7 +687,8 @@ class StudioService:
         return DemoInfo(id=demo_id, name=d.meta["name"], task=d.meta["task"], prompt=d.meta["prompt"],
                         source=d.meta["source"], frames=r.num_frames, rate_hz=r.rate_hz,
                         duration_s=float(r.timestamps[-1] - r.timestamps[0]), edits=d.edits, created_at=created_at,
-                        summary=d.robot_demo.summary())
+                        summary=d.robot_demo.summary(),
+                        warnings=[f.message for f in check_demo(d.hand, d.robot_demo.ik.reachable)])
 
     def _plan(self, demo_id: str, edits: DemoEdits, policy: DiffusionPolicy) -> PreviewPlan:
         key = (demo_id, edits.model_dump_json(), policy.config.horizon, policy.config.n_obs_steps)
@@ -713,6 +747,7 @@ class StudioService:
     def start_rollout(self, request: RolloutRequest) -> tuple[JobInfo, str]:
         """Queue a rollout on its robot's lane; returns (job, rollout_id) at once."""
         request = RolloutRequest.model_validate(request)
+        check_rollout(self.robots, request.robot, request.method, request.confirmed)
         info = self.get_demo(request.demo_id)
         derived = self._derive(request.demo_id, info.edits)
         needs_policy = request.method != "kinematic"
@@ -742,8 +777,6 @@ class StudioService:
                      request: RolloutRequest) -> dict:
         from demodiffusion_core.logs.rollout_log import RolloutLogger, RolloutMetadata
         from demodiffusion_core.rollout import execute
-        from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
-        from demodiffusion_core.sim.tasks import make_task
 
         self.storage.update("rollouts", rollout_id, state="running")
         policy, digest = (None, "")
@@ -752,7 +785,13 @@ class StudioService:
         total = max(d.robot_demo.retargeted.num_frames - 1, 1)
         steps = 0
         mcap = folder / "rollout.mcap"
-        env = TaskEnv(make_task(d.meta["task"]), layout_from_dict(d.meta["layout"]))
+        lease = self.robots.lease(request.robot, f"rollout {rollout_id}")
+        real = self.robots.spec(request.robot).real
+        try:
+            env, owned = session_environment(lease, d.meta["task"], d.meta["layout"], d.robot_demo.ik.joints.q[0])
+        except BaseException:
+            lease.release()
+            raise
         try:
             solver = self._solver()
             metadata = RolloutMetadata(method=config.method, noise_level=config.noise_level, seed=config.seed,
@@ -761,12 +800,12 @@ class StudioService:
                                        open_loop=config.open_loop,
                                        extra=(("robot", request.robot), ("rollout_id", rollout_id)))
             with RolloutLogger(mcap, metadata=metadata, model=solver.model, env=env, demo=d.robot_demo, hand=d.hand,
-                               image_every=self.config.image_every) as logger:
+                               image_every=0 if real else self.config.image_every) as logger:
                 def on_step(obs: object) -> None:
                     nonlocal steps
                     ctx.check_cancelled()
                     logger.on_step(obs)
-                    if steps % self.config.frame_every == 0:
+                    if not real and steps % self.config.frame_every == 0:
                         self._frames.put(rollout_id, env.robot.render(FRAME_CAMERA))
                     steps += 1
                     ctx.progress((steps - 1) / total, f"step {steps - 1} of {total}")
@@ -782,7 +821,9 @@ class StudioService:
                                 mcap_bytes=mcap.stat().st_size if mcap.exists() else 0)
             raise
         finally:
-            env.close()
+            if owned:
+                env.close()
+            lease.release()
         result = {"success": episode.success, "steps": episode.steps, "seconds": episode.seconds,
                   "sim_steps_per_s": episode.steps / episode.seconds if episode.seconds > 0 else 0.0,
                   "replans": len(episode.replans),

@@ -10,6 +10,7 @@ from app.output import emit
 from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import DemoDiffusionError
 from demodiffusion_core.hand.io import RELEASE_RATE_HZ, load_hand_trajectory
+from demodiffusion_core.hand.plausibility import check_hand, check_reach, require_plausible
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.types import SMOOTHINGS, VARIANTS, RetargetParams
 
@@ -39,6 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, default=RELEASE_RATE_HZ, help="frame rate of a .npy input, Hz (default 15)")
     p.add_argument("--out", type=Path, help="write the result .npz here")
     p.add_argument("--plot", type=Path, help="write a PNG summary plot here")
+    p.add_argument("--force", action="store_true",
+                   help="retarget keypoints that cannot be a hand in metres in the robot frame (wrong unit, metres "
+                        "away) instead of refusing them")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -60,10 +64,18 @@ def run(args: argparse.Namespace) -> int:
     if load_report.invalid_keypoints:
         print(f"note: {load_report.invalid_keypoints} invalid keypoint(s) (NaN) in "
               f"{len(load_report.invalid_frames)} frame(s)", file=sys.stderr)
+    findings = check_hand(hand)
+    if not args.force:
+        require_plausible([f for f in findings if f.level == "impossible"], what=str(args.keypoints))
     solver = IKSolver()
     demo = retarget_to_robot(hand, params, solver, use_gripper_symmetry=not args.exact_rotation)
+    reach = check_reach(demo.ik.reachable)
+    warnings = [f.message for f in findings + ((reach,) if reach is not None else ())]
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     seconds = time.perf_counter() - start
-    result = demo.summary() | {"invalid_keypoints": load_report.invalid_keypoints, "seconds": seconds}
+    result = demo.summary() | {"invalid_keypoints": load_report.invalid_keypoints, "warnings": warnings,
+                               "seconds": seconds}
     if args.out:
         result["out"] = str(demo.save(args.out))
     if args.plot:
@@ -81,10 +93,13 @@ def _human(r: dict) -> str:
         f"gripper closed: {100 * r['gripper_closed_fraction']:.1f}% of frames",
         f"degenerate frames: {len(r['degenerate_frames'])} {r['degenerate_frames'][:20]}",
         f"unreachable frames: {len(r['unreachable_frames'])} {r['unreachable_frames'][:20]}",
+        f"tracking glitches treated as missing (outlier frames): {len(r['outlier_frames'])}",
+        f"gripper turned by a half turn about its approach axis (gripper_flipped): {r['gripper_flipped']}",
     ]
     if pos["median"] is not None:
         lines.append(f"IK error over reachable frames: position median {pos['median']:.4f} mm, max {pos['max']:.3f} mm; "
                      f"rotation median {rot['median']:.4f} deg, max {rot['max']:.3f} deg")
+    lines.extend(f"warning: {w}" for w in r["warnings"])
     lines.append(f"time: {r['seconds']:.3f} s")
     for key in ("out", "plot"):
         if key in r:

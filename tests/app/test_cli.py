@@ -100,3 +100,23 @@ def test_bench_retarget_reports_side_by_side(capsys) -> None:
     for key in ("zero-phase", "ema", "none"):
         assert r[key]["whole_s"] > 0 and r[key]["per_frame_ms"] > 0
     assert r["ratio_to_target"] == pytest.approx(r["zero-phase"]["whole_s"] / 0.2)
+
+
+def test_retarget_refuses_millimetres_and_warns_out_of_reach(capsys, real_demo_path, tmp_path) -> None:
+    real = np.load(real_demo_path)
+    mm = tmp_path / "mm.npy"
+    np.save(mm, np.round(real * 1000).astype(np.int64))
+    assert main(["retarget", str(mm), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "millimetres" in captured.err
+    far = tmp_path / "far.npy"
+    np.save(far, real + np.array([0.9, 0.0, 0.0]))
+    r = run_json(capsys, "retarget", str(far), "--json")
+    assert len(r["warnings"]) == 1 and "out of the robot's reach" in r["warnings"][0]
+    assert len(r["unreachable_frames"]) == 282
+
+
+def test_retarget_human_output_names_outliers_and_flip(capsys, real_demo_path) -> None:
+    assert main(["retarget", str(real_demo_path)]) == 0
+    out = capsys.readouterr().out
+    assert "outlier frames" in out and "gripper_flipped" in out

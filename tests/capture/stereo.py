@@ -1,7 +1,8 @@
 """A parallel stereo pair that films a drawn hand: the depth is known in closed form.
 
-Two cameras 0.8 m apart along x (f = 600 px, 640x480) see the hand 160 px apart, so
-MediaPipe + triangulation must put it at Z = f B / d = 3.0 m.
+Two cameras 0.16 m apart along x (f = 600 px, 640x480) see the hand 160 px apart, so
+MediaPipe + triangulation must put it at Z = f B / d = 0.6 m (where the drawn hand is
+about 9 cm across: a human hand's size, which the studio's plausibility check expects).
 """
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from demodiffusion_core.capture.rig import Camera, CameraRig
 
-F_PX, BASELINE_M, DISPARITY_PX = 600.0, 0.8, 160.0
+F_PX, BASELINE_M, DISPARITY_PX = 600.0, 0.16, 160.0
 DEPTH_M = F_PX * BASELINE_M / DISPARITY_PX
 
 

@@ -176,9 +176,10 @@ def test_rig_calibration_job_from_rendered_board_views(client, service) -> None:
 
 
 def test_demo_from_two_videos_with_mediapipe(client, service, tmp_path) -> None:
-    """MediaPipe end to end through the service: two parallel downward cameras 0.8 m
+    """MediaPipe end to end through the service: two parallel downward cameras 0.16 m
     apart (f = 600 px) film a drawn hand at a disparity of 160 px, so the hand lies
-    f B / d = 3.0 m below them, at z = 0.3 m in the robot frame."""
+    f B / d = 0.6 m below them, at z = 0.3 m in the robot frame (and about 9 cm across,
+    a human hand's size: the plausibility check refuses a giant)."""
     import json
 
     import cv2
@@ -186,7 +187,7 @@ def test_demo_from_two_videos_with_mediapipe(client, service, tmp_path) -> None:
     from bench.mediapipe import drawn_hand
     from demodiffusion_core.capture.rig import Camera, CameraRig
 
-    f, baseline, disparity, height = 600.0, 0.8, 160.0, 3.3
+    f, baseline, disparity, height = 600.0, 0.16, 160.0, 0.9
     cams = []
     for name, x in (("c0", -baseline / 2), ("c1", baseline / 2)):
         T = np.eye(4)
@@ -207,7 +208,7 @@ def test_demo_from_two_videos_with_mediapipe(client, service, tmp_path) -> None:
     r = client.post("/api/demos/from-videos", files=videos, data={"rig_id": rig.json()["id"], "task": "close_laptop"})
     assert r.status_code == 202, r.text
     job = poll(client, r.json()["id"], timeout=120)[-1]
-    assert job["state"] == "succeeded", job
+    assert job["state"] == "succeeded", job.get("error")
     demo = client.get(f"/api/demos/{job['result']['demo_id']}").json()
     assert demo["source"] == "videos" and demo["frames"] == 8
     data = service.demo_data(demo["id"])

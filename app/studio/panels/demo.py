@@ -62,6 +62,8 @@ def demo_summary(info) -> str:
         degenerate = len(s.get("degenerate_frames", []))
         lines.append(f"unreachable frames: {unreachable} · degenerate frames: {degenerate}"
                      f" · gripper flipped: {s.get('gripper_flipped', False)}")
+    for warning in getattr(info, "warnings", None) or ():
+        lines.append(f"⚠️ **warning:** {warning}")
     return "  \n".join(lines)
 
 
@@ -112,6 +114,9 @@ class DemoPanel:
                 self.record_cameras = gui.add_button("Record from cameras", icon=viser.Icon.CAMERA)
             with gui.add_folder("Import", expand_by_default=False):
                 self.import_task = gui.add_dropdown("Task of the upload", tasks, initial_value=tasks[0])
+                self.force = gui.add_checkbox("Store if suspicious", False,
+                                              hint="keep a demo that looks wrong but possible (e.g. out of the robot's "
+                                                   "reach), with its warning; impossible input is always refused")
                 self.upload = gui.add_upload_button("Upload .npy / .npz", icon=viser.Icon.UPLOAD,
                                                     hint="the authors' release (T, 21, 3) .npy, or our .npz")
                 self.video_rig = IdDropdown(gui, "Rig of the videos", "(no rigs stored)")
@@ -193,7 +198,8 @@ class DemoPanel:
 
     def _import(self, event: viser.GuiEvent) -> None:
         upload = self.upload.value
-        info = self.ctx.service.import_demo(upload.content, upload.name, self.import_task.value)
+        info = self.ctx.service.import_demo(upload.content, upload.name, self.import_task.value,
+                                            force=bool(self.force.value))
         self.ctx.notify(event.client, "Demo imported", f"{upload.name}: {info.frames} frames")
         self.pick(info.id)
 
@@ -202,7 +208,8 @@ class DemoPanel:
         if rig_id is None:
             raise ValidationError("no rig selected: add or calibrate a rig (Calibration panel) first")
         videos = videos_from_zip(self.upload_videos.value.content)
-        job = self.ctx.service.import_demo_from_videos(videos, rig_id, self.import_task.value)
+        job = self.ctx.service.import_demo_from_videos(videos, rig_id, self.import_task.value,
+                                                       force=bool(self.force.value))
         client = event.client
 
         def wait() -> None:
