@@ -1,32 +1,19 @@
 """`SimRobot`: the simulated Panda behind the DROID action interface.
 
 One action (8,) = 7 joint velocities (rad/s) + gripper closing in [0, 1] (1 = closed),
-held for one control period (1/15 s by default). Each `step`:
+held for one control period (1/15 s by default). Every action passes the project's one
+safety layer first (`demodiffusion_core.robot.safety.SafetyLayer`, `self.safety`):
+validation (shape, NaN/inf, gripper range), the e-stop, and the velocity,
+acceleration, joint-position, workspace-box, table-floor and TCP-speed limits of the
+URDF model. The limits are taken relative to the joint position target, which the arm
+is converging to, so the servo's lag does not let the TCP overshoot. Then `step`:
 
-1. validates the action: shape (8,), finite, gripper in [0, 1] (else `ValidationError`,
-   a `ValueError`);
-2. clips each joint velocity to the URDF velocity limit (`PandaModel().limits`), and
-   near a joint limit caps the speed toward it at `limit_approach_rate` times the
-   distance left, so the joint slows down smoothly instead of hitting the limit at
-   full speed and overshooting it;
-3. keeps the TCP in the workspace box: the TCP position after one period, predicted
-   from the current position target with the TCP Jacobian (pinocchio, same URDF:
-   p + J v / rate), is clipped to the box, and the joint velocities are corrected
-   to match: the correction is the damped least-squares solution with zero angular
-   change, so only the outward part of the TCP motion is removed, and motion along
-   the wall and rotation continue. If the correction pushed a joint over its
-   velocity limit, the whole command is scaled down uniformly (not clipped per
-   joint, which could point it outward again). A TCP already outside the box on
-   some axis (after a reset, or by the linear prediction's small error on curved
-   paths) is brought back on that axis at `workspace_return_speed`, whatever the
-   command;
-4. integrates the velocity into the joint position target over the period:
-   target += v / rate, clipped to the joint limits minus `joint_limit_margin`. The
-   target integrates from the previous target, not from the measured position, so
+1. integrates the limited velocity into the joint position target over the period.
+   The target integrates from the previous target, not from the measured position, so
    commanded displacements add up exactly; before each step it is pulled back to
    within `max_target_lead` of the measured position (anti-windup: an arm blocked by
    contact does not accumulate an ever-growing target and force);
-5. runs the physics substeps, ramping the target linearly over the period and
+2. runs the physics substeps, ramping the target linearly over the period and
    feeding the velocity forward (ctrl = target + kv/kp * v, so the position
    servo's damping tracks the commanded velocity instead of braking against it);
    the finger targets move toward (1 - closing) * 4 cm at most at the URDF finger
@@ -60,37 +47,23 @@ from demodiffusion_core.robot.model import (  # noqa: E402
     PandaModel,
     panda_urdf_path,
 )
+from demodiffusion_core.robot.safety import (  # noqa: E402  (WorkspaceBox, validate_action: re-exported)
+    CommandLimiter,
+    SafetyLayer,
+    SafetyLimits,
+    WorkspaceBox,
+    validate_action,
+)
 from demodiffusion_core.sim.scene import ARM_ACTUATORS, FINGER_ACTUATORS, TCP_SITE  # noqa: E402
-from demodiffusion_core.types import ACTION_DIM, NUM_ARM_JOINTS  # noqa: E402
+from demodiffusion_core.types import NUM_ARM_JOINTS  # noqa: E402
 
-_ACTION_LAYOUT = "7 joint velocities (rad/s) then the gripper closing in [0, 1]"
-
-
-@dataclass(frozen=True)
-class WorkspaceBox:
-    """Axis-aligned box (world frame, metres) the TCP must stay in.
-
-    The default leaves 15 cm around the base and keeps the TCP 1 cm above the
-    default table top (z = 0), where the fingertips (9.5 mm beyond the TCP) just
-    clear it when the gripper points down.
-
-    Attributes:
-        lower: (x, y, z) minimum, metres.
-        upper: (x, y, z) maximum, metres.
-    """
-
-    lower: tuple[float, float, float] = (0.15, -0.6, 0.01)
-    upper: tuple[float, float, float] = (0.85, 0.6, 0.8)
-
-    def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
-        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo >= hi):
-            raise ValidationError(f"workspace: lower {self.lower}, upper {self.upper}; expected 3 values each, lower < upper")
+__all__ = ["RobotObservation", "SimRobot", "SimRobotConfig", "WorkspaceBox", "sim_safety_limits", "validate_action"]
 
 
 @dataclass(frozen=True)
 class SimRobotConfig:
-    """How `SimRobot` turns DROID actions into physics.
+    """How `SimRobot` turns DROID actions into physics, and the safety layer's
+    settings for it (`sim_safety_limits`; the joint limits are the URDF's).
 
     Attributes:
         control_hz: action rate, Hz; 1 / control_hz must be a whole number of
@@ -106,6 +79,9 @@ class SimRobotConfig:
         limit_approach_rate: near a joint limit, the speed toward it is at most
             this times the remaining distance, 1/s (5: a joint 0.2 rad from its limit
             moves toward it at 1 rad/s at most).
+        table_z: the table plane's height, metres (the scene's table top is z = 0);
+            the TCP stays 1 cm above it.
+        max_tcp_speed: largest TCP linear speed, m/s.
     """
 
     control_hz: float = 15.0
@@ -115,6 +91,20 @@ class SimRobotConfig:
     workspace_damping: float = 0.01
     workspace_return_speed: float = 0.05
     limit_approach_rate: float = 5.0
+    table_z: float = 0.0
+    max_tcp_speed: float = 1.0
+
+
+def sim_safety_limits(config: SimRobotConfig, joints: JointLimits) -> SafetyLimits:
+    """The safety layer's limits for the simulated Panda: the URDF's joint limits
+    (`PandaModel().limits`), Franka's acceleration limits, the config's box and floor."""
+    return SafetyLimits(
+        lower=joints.lower, upper=joints.upper, velocity=joints.velocity,
+        joint_margin=config.joint_limit_margin, workspace=config.workspace, table_z=config.table_z,
+        max_tcp_speed=config.max_tcp_speed, limit_approach_rate=config.limit_approach_rate,
+        workspace_damping=config.workspace_damping, workspace_return_speed=config.workspace_return_speed,
+        source="URDF: example-robot-data panda.urdf (simulated Panda)",
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,32 +136,29 @@ class RobotObservation:
         object.__setattr__(self, "gripper_opening", float(self.gripper_opening))
 
 
-def validate_action(action: object) -> np.ndarray:
-    """Check a DROID action and return it as a (8,) float64 array.
-
-    Raises:
-        ValidationError: wrong shape, non-numeric, NaN/inf, or gripper outside [0, 1].
-    """
-    try:
-        a = np.array(action, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(f"action: cannot be read as float64 ({exc}); expected ({ACTION_DIM},): {_ACTION_LAYOUT}") from exc
-    if a.shape != (ACTION_DIM,):
-        raise ValidationError(f"action: shape {a.shape}, expected ({ACTION_DIM},): {_ACTION_LAYOUT}")
-    bad = np.flatnonzero(~np.isfinite(a))
-    if bad.size:
-        raise ValidationError(
-            f"action: non-finite value {a[bad[0]]} at index {bad[0]}; expected finite numbers ({_ACTION_LAYOUT})"
-        )
-    if not 0.0 <= a[NUM_ARM_JOINTS] <= 1.0:
-        raise ValidationError(f"action: gripper closing {a[NUM_ARM_JOINTS]} at index {NUM_ARM_JOINTS}, expected a value in [0, 1]")
-    return a
-
-
 def _finger_velocity_limit() -> float:
     """The URDF's finger joint speed limit, m/s (the reduced PandaModel drops fingers)."""
     full = pin.buildModelFromUrdf(str(panda_urdf_path()))
     return float(full.velocityLimit[full.joints[full.getJointId(FINGER_JOINTS[0])].idx_v])
+
+
+class _PhysicsArm:
+    """The MuJoCo arm as the safety layer sees it: it takes actions already limited."""
+
+    def __init__(self, robot: "SimRobot") -> None:
+        self._robot = robot
+
+    def reset(self, q: np.ndarray, gripper_opening: float = 1.0) -> RobotObservation:
+        return self._robot._reset_physics(q, gripper_opening)
+
+    def step(self, safe_action: np.ndarray) -> RobotObservation:
+        return self._robot._apply(safe_action)
+
+    def command_reference(self) -> np.ndarray:
+        return self._robot._command_reference()
+
+    def success(self) -> bool:
+        raise NotImplementedError("a bare simulated arm has no task: use sim.task.TaskEnv")
 
 
 class SimRobot:
@@ -200,6 +187,9 @@ class SimRobot:
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._arm_target = np.zeros(NUM_ARM_JOINTS)
         self._finger_target = self._finger_open
+        limiter = CommandLimiter(sim_safety_limits(self.config, self.limits), self._kinematics, self.config.control_hz)
+        #: The one safety layer every action passes (limits, e-stop); wraps the physics.
+        self.safety = SafetyLayer(_PhysicsArm(self), limiter, joint_names=ARM_JOINTS)
         self.reset()
 
     # ------------------------------------------------------------------ setup
@@ -241,16 +231,17 @@ class SimRobot:
 
         Returns:
             The observation after the reset.
+
+        Raises:
+            ValidationError: q outside the joint limits, a bad opening.
+            EmergencyStopError: the e-stop is engaged (`safety.release_estop()`).
         """
         q = as_array("q", HOME_Q if q is None else q, (NUM_ARM_JOINTS,))
-        if not self.limits.contains(q):
-            bad = int(np.flatnonzero((q < self.limits.lower) | (q > self.limits.upper))[0])
-            raise ValidationError(
-                f"q: {ARM_JOINTS[bad]} = {q[bad]:.4f} rad, expected within "
-                f"[{self.limits.lower[bad]}, {self.limits.upper[bad]}]"
-            )
         if not 0.0 <= gripper_opening <= 1.0:
             raise ValidationError(f"gripper_opening: {gripper_opening}, expected a value in [0, 1]")
+        return self.safety.reset(q, gripper_opening=gripper_opening)
+
+    def _reset_physics(self, q: np.ndarray, gripper_opening: float) -> RobotObservation:
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._arm_qpos] = q
         self._finger_target = gripper_opening * self._finger_open
@@ -276,88 +267,41 @@ class SimRobot:
     # ------------------------------------------------------------------ action
 
     def step(self, action: object) -> np.ndarray:
-        """Apply one DROID action for one control period (see the module docstring).
+        """Apply one DROID action for one control period, through the safety layer
+        (see the module docstring).
 
         Args:
             action: (8,) 7 joint velocities in rad/s, then the gripper closing in
                 [0, 1] (1 = closed).
 
         Returns:
-            (8,) the action as applied: velocities after the velocity limits, the
-            workspace box and the joint limits (the target's actual change over the
-            period divided by the period), and the gripper closing.
+            (8,) the action as applied: velocities after the safety layer's limits
+            (the target's actual change over the period divided by the period), and
+            the gripper closing.
+
+        Raises:
+            ValidationError: a malformed action (nothing is simulated).
+            EmergencyStopError: the e-stop is engaged (the arm was held still).
         """
-        a = validate_action(action)
-        start = self._anti_windup(self._arm_target)
-        velocity = np.clip(a[:NUM_ARM_JOINTS], -self.limits.velocity, self.limits.velocity)
-        velocity = self._limit_to_workspace(start, self._brake_near_limits(start, velocity))
-        end = self.limits.clip(start + velocity * self.control_period, margin=self.config.joint_limit_margin)
-        end = self._stop_at_workspace(start, end)
-        applied = (end - start) / self.control_period
-        finger_goal = (1.0 - a[NUM_ARM_JOINTS]) * self._finger_open
-        self._run_substeps(start, end, applied, finger_goal)
-        self._arm_target = end
-        mujoco.mj_forward(self.model, self.data)
-        return np.append(applied, a[NUM_ARM_JOINTS])
+        self.safety.step(action)
+        return self.safety.last_report.sent.copy()
 
-    def _brake_near_limits(self, target: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """Cap the speed (7,) rad/s toward each joint limit at rate * distance left."""
-        margin, rate = self.config.joint_limit_margin, self.config.limit_approach_rate
-        room_up = np.maximum(self.limits.upper - margin - target, 0.0)
-        room_down = np.maximum(target - (self.limits.lower + margin), 0.0)
-        return np.clip(velocity, -rate * room_down, rate * room_up)
-
-    def _limit_to_workspace(self, target: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """Remove the part of `velocity` (7,) rad/s that would take the TCP out of the box.
-
-        The prediction starts from the TCP at the position target (7,) rad, which the
-        arm is converging to, so the servo's lag does not let the TCP overshoot.
-        """
-        box, period = self.config.workspace, self.control_period
-        placement, jac_local = self._kinematics.tcp_placement_and_jacobian(target)
-        rot, p = placement.rotation, placement.translation
-        predicted = p + rot @ (jac_local[:3] @ velocity) * period
-        back = self.config.workspace_return_speed * period
-        lower = np.minimum(box.lower, p + back)  # outside already: come back, at most `back`
-        upper = np.maximum(box.upper, p - back)
-        allowed = np.clip(predicted, lower, upper)
-        if np.allclose(allowed, predicted, rtol=0.0, atol=1e-12):
-            return velocity
-        twist = np.concatenate([rot.T @ (allowed - predicted) / period, np.zeros(3)])  # TCP frame
-        damping = self.config.workspace_damping ** 2 * np.eye(6)
-        corrected = velocity + jac_local.T @ np.linalg.solve(jac_local @ jac_local.T + damping, twist)
-        ratio = np.max(np.abs(corrected) / self.limits.velocity)
-        return corrected / max(ratio, 1.0)
-
-    def _workspace_violation(self, q: np.ndarray) -> float:
-        """How far (m) the TCP at joints q lies outside the workspace box (0 inside)."""
-        box = self.config.workspace
-        p = self._kinematics.fk(q)[:3, 3]
-        return float(np.max(np.maximum(np.maximum(np.asarray(box.lower) - p, p - np.asarray(box.upper)), 0.0)))
-
-    def _stop_at_workspace(self, start: np.ndarray, end: np.ndarray, tolerance: float = 0.002) -> np.ndarray:
-        """Safety net behind the linear correction of `_limit_to_workspace`: if the target
-        `end` (7,) would still put the TCP more than `tolerance` m outside the box, and
-        farther out than `start` is, shorten the step (bisection on the exact FK) so the
-        TCP stops at the boundary. Saturated commands (every joint at its velocity limit)
-        can defeat the one-step linear prediction; this cannot be defeated."""
-        limit = max(self._workspace_violation(start), tolerance)
-        if self._workspace_violation(end) <= limit:
-            return end
-        lo, hi = 0.0, 1.0
-        for _ in range(12):
-            mid = (lo + hi) / 2
-            if self._workspace_violation(start + mid * (end - start)) <= limit:
-                lo = mid
-            else:
-                hi = mid
-        return start + lo * (end - start)
-
-    def _anti_windup(self, target: np.ndarray) -> np.ndarray:
+    def _command_reference(self) -> np.ndarray:
         """The previous target (7,) rad, pulled to within `max_target_lead` of the measured q."""
         q_now = self.data.qpos[self._arm_qpos]
         lead = self.config.max_target_lead
-        return np.clip(target, q_now - lead, q_now + lead)
+        return np.clip(self._arm_target, q_now - lead, q_now + lead)
+
+    def _apply(self, safe_action: np.ndarray) -> RobotObservation:
+        """Run one period of an action (8,) that has passed the safety layer."""
+        start = self._command_reference()
+        velocity = safe_action[:NUM_ARM_JOINTS]
+        end = start + velocity * self.control_period
+        finger_goal = (1.0 - safe_action[NUM_ARM_JOINTS]) * self._finger_open
+        self._run_substeps(start, end, velocity, finger_goal)
+        self._arm_target = end
+        mujoco.mj_forward(self.model, self.data)
+        return self.observe()
 
     def _run_substeps(self, start: np.ndarray, end: np.ndarray, velocity: np.ndarray, finger_goal: float) -> None:
         n = self.n_substeps

@@ -139,9 +139,12 @@ def test_tcp_pose_stays_consistent_with_q_after_steps(robot: SimRobot, panda: Pa
 def test_joint_velocity_is_clipped_at_the_urdf_limit(model: mujoco.MjModel, panda: PandaModel) -> None:
     limit = panda.limits.velocity
     with SimRobot(model, NO_WORKSPACE) as sim:
-        q0 = sim.reset(HOME_Q).q
+        sim.reset(HOME_Q)
         action = np.zeros(8)
         action[0], action[5] = 10.0, -10.0
+        for _ in range(3):  # the acceleration limit ramps up (15 and 20 rad/s^2: 3 and 2 periods)
+            sim.step(action)
+        q0 = sim.observe().q
         steps = 5
         for _ in range(steps):
             applied = sim.step(action)
