@@ -6,6 +6,7 @@ from typing import Callable
 import numpy as np
 
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.sim.skills.blocks import sample_pick, sample_push
 from demodiffusion_core.sim.skills.hinged import sample_close_door, sample_close_lid
 from demodiffusion_core.sim.skills.moving import sample_drag, sample_wipe
 from demodiffusion_core.sim.skills.placing import sample_place
@@ -19,6 +20,8 @@ SKILL_SAMPLERS: dict[str, Callable[[np.random.Generator, int], SkillVariant]] = 
     "drag": sample_drag,
     "wipe": sample_wipe,
     "place": sample_place,
+    "pick": sample_pick,
+    "push": sample_push,
 }
 
 #: Words naming the paper tasks' objects: no family prompt contains one.
