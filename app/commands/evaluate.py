@@ -57,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     result = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}
     if "policy" in config.methods and "demodiffusion" in config.methods:
         result["paper_rule"] = report.paper_rule()
+        result["comparison"] = report.comparison()
     if args.plot:
         from demodiffusion_core.evaluation.eval_plots import plot_success_vs_noise
 
@@ -74,12 +75,20 @@ def _pct(x: float | None) -> str:
 def _table(r: dict) -> str:
     lines = [f"{'task':18s} {'method':14s} {'k':>4s} {'success':>8s} {'std':>6s} {'n':>4s}"]
     for row in r["results"]:
+        lo, hi = row.get("ci95", (0.0, 0.0))
         lines.append(f"{row['task']:18s} {row['method']:14s} {row['noise_level']:4.2f} "
-                     f"{100 * row['success_rate']:7.1f}% {100 * row['success_std']:5.1f} {row['episodes']:4d}")
+                     f"{100 * row['success_rate']:7.1f}% {100 * row['success_std']:5.1f} {row['episodes']:4d}"
+                     f"  95% [{100 * lo:3.0f}, {100 * hi:3.0f}]")
     for avg in r["averages"]:
         lines.append(f"{'average':18s} {avg['method']:14s} {avg['noise_level']:4.2f} {100 * (avg['success_rate'] or 0):7.1f}%")
     for rule in r.get("paper_rule", []):
         lines.append(f"paper's rule {rule['task']:18s} k={rule['rule_k']}: {_pct(rule['rule_success'])}  "
                      f"(best k={rule['best_k']}: {_pct(rule['best_success'])})")
+    c = r.get("comparison")
+    if c:
+        lo, hi = c["difference_ci95"]
+        lines.append(f"DemoDiffusion (paper's k rule) {_pct(c['demodiffusion_rule'])} against the better baseline "
+                     f"({c['better_baseline']}, {_pct(c['baselines'][c['better_baseline']])}): "
+                     f"{100 * c['difference']:+.1f} points, 95 % interval [{100 * lo:+.1f}, {100 * hi:+.1f}]")
     lines.append(f"time: {r['seconds']:.1f} s")
     return "\n".join(lines)

@@ -24,6 +24,7 @@ import numpy as np
 
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference, wilson_interval
 from demodiffusion_core.rollout import ExecutorConfig, execute
 from demodiffusion_core.types import RetargetParams
 
@@ -196,13 +197,45 @@ class EvalReport:
                         "best_k": best_k, "best_success": by_k.get(best_k) if best_k is not None else None})
         return out
 
+    def outcomes(self, method: str, k: float | dict[str, float]) -> dict[str, list[bool]]:
+        """task -> episode outcomes in scene order, for one method at k (or a k per task)."""
+        out = {}
+        for task in self.config.tasks:
+            level = k[task] if isinstance(k, dict) else k
+            mine = sorted((r for r in self.episodes if r.task == task and r.method == method and r.noise_level == level),
+                          key=lambda r: (r.seed_group, r.eval_seed))
+            out[task] = [bool(r.success) for r in mine]
+        return out
+
     def averages(self) -> list[dict]:
-        """Average success over tasks for each (method, k)."""
+        """Average success over tasks for each (method, k), with a 95 % bootstrap interval."""
         out = []
         for method, k in self.config.settings():
             rates = [r["success_rate"] for r in self.rows if r["method"] == method and r["noise_level"] == k]
-            out.append({"method": method, "noise_level": k, "success_rate": float(np.mean(rates)) if rates else None})
+            outcomes = self.outcomes(method, k)
+            ci = list(bootstrap_average(outcomes)) if all(outcomes.values()) else None
+            out.append({"method": method, "noise_level": k, "success_rate": float(np.mean(rates)) if rates else None,
+                        "ci95": ci})
         return out
+
+    def comparison(self) -> dict | None:
+        """DemoDiffusion with the paper's k rule against the better baseline (by average),
+        paired by scene, with a 95 % bootstrap interval of the difference; None when a
+        method or a rule level was not evaluated."""
+        rule = {r["task"]: r["rule_k"] for r in self.paper_rule()}
+        settings = set(self.config.settings())
+        needed = {("kinematic", 0.0), ("policy", 1.0)} | {("demodiffusion", k) for k in rule.values()}
+        if not needed <= settings:
+            return None
+        dd = self.outcomes("demodiffusion", rule)
+        baselines = {m: self.outcomes(m, k) for m, k in (("kinematic", 0.0), ("policy", 1.0))}
+        averages = {m: float(np.mean([np.mean(v) for v in o.values()])) for m, o in baselines.items()}
+        better = max(averages, key=averages.get)
+        diff, lo, hi = bootstrap_difference(dd, baselines[better])
+        return {"demodiffusion_rule": float(np.mean([np.mean(v) for v in dd.values()])),
+                "demodiffusion_rule_ci95": list(bootstrap_average(dd)), "baselines": averages,
+                "better_baseline": better, "difference": diff, "difference_ci95": [lo, hi],
+                "beats_better_baseline": bool(lo > 0)}
 
 
 def summarize(results: list[EpisodeResult], config: EvalConfig, seconds: float) -> EvalReport:
@@ -211,10 +244,12 @@ def summarize(results: list[EpisodeResult], config: EvalConfig, seconds: float) 
         for method, k in config.settings():
             mine = [r for r in results if r.task == task and r.method == method and r.noise_level == k]
             per_group = [np.mean([r.success for r in mine if r.seed_group == g]) for g in range(config.seeds)]
+            wins = sum(bool(r.success) for r in mine)
             rows.append({
                 "task": task, "method": method, "noise_level": k, "episodes": len(mine),
                 "success_rate": float(np.mean([r.success for r in mine])),
-                "success_std": float(np.std(per_group)), "errors": sum(bool(r.error) for r in mine),
+                "success_std": float(np.std(per_group)), "ci95": list(wilson_interval(wins, len(mine))),
+                "errors": sum(bool(r.error) for r in mine),
             })
     return EvalReport(tuple(rows), tuple(results), seconds, config)
 
@@ -253,8 +288,11 @@ def write_report(report: EvalReport, out_dir: str | Path) -> list[Path]:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    from demodiffusion_core.version import code_version
+
     payload = {"results": list(report.rows), "averages": report.averages(), "paper_rule": report.paper_rule(),
-               "seconds": report.seconds}
+               "comparison": report.comparison(), "seconds": report.seconds, "code_version": code_version(),
+               "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in report.config.__dict__.items()}}
     paths = [atomic_write(out / "results.json", lambda f: f.write(json.dumps(payload, indent=2).encode()))]
     for name, rows in (("results.csv", list(report.rows)), ("episodes.csv", [r.__dict__ for r in report.episodes])):
         if not rows:

@@ -28,7 +28,8 @@ class PolicyConfig:
         action_dim: 7 joint velocities + gripper closing.
         obs_dim: per-step observation vector size (see `policy.features`).
         action_normalization: how the action range mapped onto [-1, 1] is chosen:
-            "minmax" or "quantile" (1st..99th percentile; `policy.normalizer`).
+            "minmax", "quantile" (1st..99th percentile) or "std" (mean +- one
+            standard deviation); see `policy.normalizer`.
         prediction: what the DDIM network predicts: "epsilon" (the noise) or
             "sample" (the clean chunk x0). Flow matching always predicts eps - a.
         clip_sample: DDIM clamps its x0 estimate to [-clip_sample, clip_sample]
@@ -78,8 +79,9 @@ class PolicyConfig:
         for name in ("horizon", "n_obs_steps", "train_timesteps", "inference_steps", "batch_size", "train_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(f"{name}: {getattr(self, name)!r}, expected an integer >= 1")
-        if self.action_normalization not in ("minmax", "quantile"):
-            raise ValidationError(f"action_normalization: {self.action_normalization!r}, expected 'minmax' or 'quantile'")
+        if self.action_normalization not in ("minmax", "quantile", "std"):
+            raise ValidationError(f"action_normalization: {self.action_normalization!r}, "
+                                  "expected 'minmax', 'quantile' or 'std'")
         if self.prediction not in ("epsilon", "sample"):
             raise ValidationError(f"prediction: {self.prediction!r}, expected 'epsilon' or 'sample'")
         if not self.clip_sample > 0:

@@ -5,9 +5,11 @@ x_norm = (x - center) / half_range, mapping a range [lo, hi] of each dimension o
 only). Two ways to pick [lo, hi] (`NormalizationMode`):
 
 - "minmax": the data's minimum and maximum;
-- "quantile": its 1st and 99th percentiles (openpi's choice). Values outside stay
-  outside [-1, 1]; a few extreme samples (an expert action at the joint's velocity
-  limit) then no longer set the scale of every other one.
+- "quantile": its 1st and 99th percentiles (openpi's choice for pi0-FAST and
+  pi0.5). Values outside stay outside [-1, 1]; a few extreme samples (an expert
+  action at the joint's velocity limit) then no longer set the scale of every other;
+- "std": center = mean, half_range = standard deviation (z-score, openpi's choice
+  for pi0). Most values then lie within +-3.
 
 The scale matters for refinement: a noise level k is a noise of fixed size in
 normalized units, so the wider the range, the larger the noise in rad/s, and the
@@ -25,7 +27,7 @@ import torch
 from demodiffusion_core.errors import ValidationError
 
 MIN_RANGE = 1e-4
-NormalizationMode = Literal["minmax", "quantile"]
+NormalizationMode = Literal["minmax", "quantile", "std"]
 #: The percentiles of the "quantile" mode.
 QUANTILES = (0.01, 0.99)
 
@@ -47,8 +49,11 @@ class Normalizer:
             lo, hi = data.min(axis=0), data.max(axis=0)
         elif mode == "quantile":
             lo, hi = np.quantile(data, QUANTILES, axis=0)
+        elif mode == "std":
+            mean, std = data.mean(axis=0), data.std(axis=0)
+            lo, hi = mean - std, mean + std
         else:
-            raise ValidationError(f"normalization mode: {mode!r}, expected 'minmax' or 'quantile'")
+            raise ValidationError(f"normalization mode: {mode!r}, expected 'minmax', 'quantile' or 'std'")
         half = (hi - lo) / 2
         half = np.where(half < MIN_RANGE, 1.0, half)
         return cls((hi + lo) / 2, half)
