@@ -3,7 +3,9 @@
 `SyntheticOperator` is a synthetic human (`sim.human.synthesize_demo`) performing a
 task live: from the first read on, its true keypoints follow the demo at the demo's
 own pace (interpolated between frames), holding the last pose at the end.
-`SimulatedHandCameras` is the `HandSource` of hand teleop in simulation: at each read
+The operator moves its hand the way the gripper should go (the expert plan's human,
+`strategy="robot_plan"`), starting at the robot's ready pose as a teleoperator
+would. `SimulatedHandCameras` is the `HandSource` of hand teleop in simulation: at each read
 the rig's cameras see the operator's keypoints through the synthetic estimator
 (pixel noise, outliers, dropouts: `capture.synthetic_views`), stamped with the read
 time. `operator_retarget_params` gives the tool offset that maps this human's wrist
@@ -32,8 +34,12 @@ class SyntheticOperator:
 
     @classmethod
     def for_task(cls, task: str, seed: int = 0, params: HumanDemoParams | None = None) -> "SyntheticOperator":
-        """The task's synthetic human (clean hand model by default), seeded."""
-        return cls(synthesize_demo(make_task(task), params or HumanDemoParams().clean(), np.random.default_rng(seed)))
+        """The task's synthetic human, seeded. By default a teleoperator: the clean hand
+        model moving its hand as the gripper should move (`strategy="robot_plan"`: the
+        expert's plan from the robot's ready pose), not the person's own way of doing
+        the task (a demonstrator's hand does not start at the robot's gripper)."""
+        return cls(synthesize_demo(make_task(task), params or HumanDemoParams(strategy="robot_plan").clean(),
+                                   np.random.default_rng(seed)))
 
     @property
     def duration_s(self) -> float:
@@ -65,22 +71,32 @@ class SimulatedHandCameras:
         corruption: the synthetic estimator's errors (default: 1 px noise, 15 %
             outliers, 10 % dropouts).
         rng: the estimator's randomness.
+        start_on_first_read: the operator starts performing at the first read; if
+            False it rests at its start pose (the robot's ready pose) until `begin`,
+            as a person waits with the hand at the robot before pressing the clutch.
     """
 
     def __init__(self, operator: SyntheticOperator, rig: CameraRig | None = None,
-                 corruption: ViewCorruption | None = None, rng: np.random.Generator | None = None) -> None:
+                 corruption: ViewCorruption | None = None, rng: np.random.Generator | None = None,
+                 *, start_on_first_read: bool = True) -> None:
         self.operator = operator
         self.rig = rig or simulated_capture_rig()
         self.corruption = corruption or ViewCorruption()
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.start_on_first_read = start_on_first_read
         self.start: float | None = None
 
-    def elapsed(self, now: float) -> float:
-        return 0.0 if self.start is None else now - self.start
-
-    def read(self, now: float) -> LiveViews:
+    def begin(self, now: float) -> None:
+        """The operator starts performing now (once)."""
         if self.start is None:
             self.start = now
-        kp = self.operator.keypoints_at(now - self.start)
+
+    def elapsed(self, now: float) -> float:
+        return 0.0 if self.start is None else max(0.0, now - self.start)
+
+    def read(self, now: float) -> LiveViews:
+        if self.start is None and self.start_on_first_read:
+            self.start = now
+        kp = self.operator.keypoints_at(self.elapsed(now))
         kp2d, _ = synthetic_views(self.rig, kp[None], self.corruption, self.rng)
         return LiveViews(kp2d.cameras, kp2d.points[:, 0], kp2d.confidence[:, 0], now)

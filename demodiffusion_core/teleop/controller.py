@@ -222,10 +222,21 @@ class TeleopController:
 
     @property
     def state(self) -> TeleopState:
+        """The current state (an e-stop or a stop shows at once, before the next tick)."""
+        with self._lock:
+            if self._estop:
+                return "estopped"
+            if self._stopped:
+                return "stopped"
         return self._state
 
     @property
     def message(self) -> str:
+        with self._lock:
+            if self._estop:
+                return "emergency stop: the session is over, motion stopped"
+            if self._stopped:
+                return "session stopped"
         return self._message
 
     # ------------------------------------------------------------- the tick

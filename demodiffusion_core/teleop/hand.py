@@ -217,3 +217,59 @@ class HandTeleop:
             return
         self.tracked += 1
         self.controller.push(OperatorInput(tracked.tcp_pose, tracked.gripper_closing, tracked.time, self.clutch))
+
+
+class CameraHandSource:
+    """Live cameras as a `HandSource`: one grabber thread per camera keeps its newest
+    frame; `read(now)` runs the per-view video-mode detectors (`ImageViews`) on the
+    newest frame of every camera once each has a frame newer than the last read, and
+    stamps the capture with the oldest of their capture times on the caller's clock.
+
+    Args:
+        sources: opened cameras (`capture.live.FrameSource`), named as in the rig.
+        views: the per-camera detectors, entered (`with ImageViews(...)`).
+        clock: the teleop loop's clock (seconds, monotonic).
+    """
+
+    def __init__(self, sources: Sequence, views: ImageViews, clock: Callable[[], float]) -> None:
+        import time as _time
+
+        self.sources = list(sources)
+        self.views = views
+        self.clock = clock
+        self._wall_ns = _time.time_ns
+        self._latest: dict[str, tuple[np.ndarray, int]] = {}
+        self._used: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._grab, args=(s,), name=f"teleop-grab-{s.name}", daemon=True)
+                         for s in self.sources]
+        for t in self._threads:
+            t.start()
+
+    def _grab(self, source) -> None:  # noqa: ANN001 - a FrameSource
+        while not self._stop.is_set():
+            got = source.read()
+            if got is None:
+                return
+            with self._lock:
+                self._latest[source.name] = got
+
+    def read(self, now: float) -> LiveViews | None:
+        with self._lock:
+            frames = dict(self._latest)
+        names = [s.name for s in self.sources]
+        if any(n not in frames or frames[n][1] == self._used.get(n) for n in names):
+            return None  # not every camera has a new frame yet
+        for n in names:
+            self._used[n] = frames[n][1]
+        oldest_ns = min(frames[n][1] for n in names)
+        captured = self.clock() - (self._wall_ns() - oldest_ns) / 1e9
+        return self.views.detect({n: frames[n][0] for n in names}, captured)
+
+    def close(self) -> None:
+        self._stop.set()
+        for s in self.sources:
+            s.close()
+        for t in self._threads:
+            t.join(timeout=1.0)

@@ -6,7 +6,9 @@ controller for the action, sends it with `env.step`, and reports each period as 
 `TeleopStep` (to the episode recorder, the UI). `step_once` runs one period
 synchronously (tests, benchmarks); `start` runs periods in a thread until `stop`,
 which sends one last zero-velocity action. An exception in a period stops the loop,
-is kept in `error`, and ends the session (no further command is sent).
+is kept in `error`, ends the session (no further command is sent) and is passed to
+`on_error`; the safety layer's `EmergencyStopError` (the e-stop was pressed: it has
+already sent zero velocity) puts the controller in its "estopped" state.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from demodiffusion_core.robot.interface import EnvObservation, RobotEnvironment
+from demodiffusion_core.robot.safety import EmergencyStopError
 from demodiffusion_core.teleop.controller import TeleopCommand, TeleopController
 
 
@@ -50,18 +53,21 @@ class TeleopLoop:
         first_obs: the robot's observation before the first period.
         before_tick: called with the clock time at the start of each period.
         on_step: called after each period (in the loop's thread).
+        on_error: called (in the loop's thread) when a period raised and the loop ended.
         clock: seconds, monotonic; the controller's inputs use the same clock.
     """
 
     def __init__(self, env: RobotEnvironment, controller: TeleopController, first_obs: EnvObservation, *,
                  before_tick: Callable[[float], None] | None = None,
                  on_step: Callable[[TeleopStep], None] | None = None,
+                 on_error: Callable[[BaseException], None] | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.env = env
         self.controller = controller
         self.obs = first_obs
         self.before_tick = before_tick
         self.on_step = on_step
+        self.on_error = on_error
         self.clock = clock
         self.steps = 0
         self.error: BaseException | None = None
@@ -118,13 +124,17 @@ class TeleopLoop:
                     due = self.clock()
         except BaseException as exc:  # noqa: BLE001 - kept and shown; the loop ends
             self.error = exc
+            if isinstance(exc, EmergencyStopError):
+                self.controller.estop()
             self.controller.stop()
+            if self.on_error is not None:
+                self.on_error(exc)
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the thread, then send one zero-velocity action (unless a step failed)."""
         self.controller.stop()
         self._stop.set()
-        if self._thread is not None:
+        if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
         if self.error is None:
             try:
