@@ -5,6 +5,7 @@ classes, not from the family's signature code), and the simulator state itself.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 
@@ -273,3 +274,24 @@ def test_cli_writes_paper_tasks_when_asked(tmp_path, capsys):
     assert main(["sim", "dataset", "--tasks", "close_laptop", "--family", "generalist", "--episodes", "1",
                  "--out", str(tmp_path / "x")]) == 2
     assert "--tasks" in capsys.readouterr().err
+
+
+def test_a_door_hinged_on_the_right_mirrors_the_left_one():
+    base = next(t for t in training_family(8, 0, skills=("close_door",)))
+    states, results = [], []
+    for side in (1.0, -1.0):
+        geometry = dataclasses.replace(base.geometry, hinge_side=side)
+        door = CloseDoor(f"close_test_{int(side)}", "close the test cabinet", geometry, nominal_xy=(0.65, side * -0.2),
+                         nominal_angle=1.2)
+        env = TaskEnv(door, door.nominal_layout())
+        try:
+            env.reset()
+            states.append((door.handle_position(env), door.door_angle(env), door.handle_gap(env)))
+        finally:
+            env.close()
+        results.append(run_job(EpisodeJob(task=door, seed=0, spread=1.0, distractors=0, stream="train")).success)
+    (left, angle_l, gap_l), (right, angle_r, gap_r) = states
+    np.testing.assert_allclose(right, left * np.array([1.0, -1.0, 1.0]), atol=1e-9)
+    assert angle_l == pytest.approx(angle_r) and gap_l == pytest.approx(gap_r)
+    assert gap_l > 0.05, "the door starts open"
+    assert results == [True, True]

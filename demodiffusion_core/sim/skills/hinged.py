@@ -5,7 +5,8 @@
 another size (all far taller than a laptop's 1.8 cm base) and a lid of its own
 length, thickness, mass and hinge friction. `CloseDoor` reuses the microwave task's
 (`sim.tasks.close_microwave`) with cabinets, cupboards, safes and lockers: bodies of
-other sizes whose door covers (nearly) the whole front, hinged on the body's left.
+other sizes whose door covers (nearly) the whole front, hinged on the body's left or
+right edge (`MicrowaveGeometry.hinge_side`).
 
 Units: metres, kilograms, newton metres, radians. The object state keeps the paper
 tasks' layout (`sim.task.OBJECT_STATE_DIM`): the lid's top edge (or the door's
@@ -109,16 +110,18 @@ def sample_close_door(rng: np.random.Generator, index: int) -> CloseDoor:
     depth, width, height, strip = rng.uniform(d0, d1), rng.uniform(w0, w1), rng.uniform(h0, h1), rng.uniform(p0, p1)
     door_height = height - 0.01
     colour = pick(rng, COLOURS)
+    side = pick(rng, (1.0, -1.0))  # hinge on the body's left (+1, as the microwave) or right edge
     thickness = rng.uniform(0.014, 0.022)
     geometry = MicrowaveGeometry(
         body_size=(depth, width, height), panel_width=strip, door_thickness=thickness,
         door_mass=rng.uniform(0.4, 1.0) if obj != "safe" else rng.uniform(1.0, 1.5),
         handle_inset=rng.uniform(0.022, 0.035), handle_size=(0.025, 0.016, min(0.12, 0.5 * door_height)),
         hinge_friction=rng.uniform(0.02, 0.10), hinge_damping=rng.uniform(0.12, 0.3),
-        shell_rgba=COLOURS[colour], door_rgba=COLOURS[colour],
+        shell_rgba=COLOURS[colour], door_rgba=COLOURS[colour], hinge_side=side,
     )
-    hinge_x, hinge_y = rng.uniform(0.50, 0.56), rng.uniform(-0.22, -0.08)
-    xy = (float(hinge_x + depth / 2 + thickness / 2), float(hinge_y - width / 2))
+    # the hinge toward the middle of the table, the body beyond it (mirrored for -1)
+    hinge_x, hinge_y = rng.uniform(0.50, 0.56), -side * rng.uniform(0.08, 0.22)
+    xy = (float(hinge_x + depth / 2 + thickness / 2), float(hinge_y - side * width / 2))
     prompt = pick(rng, DOOR_PROMPTS).format(colour=colour, obj=obj)
     return CloseDoor(f"close_{obj}_{index:02d}", prompt, geometry, nominal_xy=xy,
                      nominal_angle=float(np.radians(rng.uniform(60.0, 88.0))))

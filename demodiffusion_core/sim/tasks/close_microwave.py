@@ -96,6 +96,8 @@ class MicrowaveGeometry:
         overtravel: the hinge's lower limit is -overtravel, radians: past shut, so
             that what stops a closing door is its contact with the body's front.
         shell_rgba, door_rgba: colours of the body shell and of the door (RGBA in [0, 1]).
+        hinge_side: +1 hinges the door on the body's left (+y) edge with the panel on
+            the right, as the paper's microwave; -1 mirrors the body and door left-right.
     """
 
     body_size: tuple[float, float, float] = (0.26, 0.32, 0.21)
@@ -111,6 +113,7 @@ class MicrowaveGeometry:
     overtravel: float = float(np.radians(2.0))
     shell_rgba: tuple[float, float, float, float] = (0.85, 0.85, 0.82, 1.0)
     door_rgba: tuple[float, float, float, float] = (0.8, 0.8, 0.78, 1.0)
+    hinge_side: float = 1.0
 
     @property
     def door_width(self) -> float:
@@ -125,7 +128,7 @@ class MicrowaveGeometry:
     def hinge_local(self) -> np.ndarray:
         """(3,) the hinge axis at mid-height, microwave frame (origin: footprint centre)."""
         depth, width, height = self.body_size
-        return np.array([-depth / 2 - self.door_thickness / 2, width / 2, height / 2])
+        return np.array([-depth / 2 - self.door_thickness / 2, self.hinge_side * width / 2, height / 2])
 
     @property
     def handle_radius(self) -> float:
@@ -138,14 +141,15 @@ class MicrowaveGeometry:
         return float(np.arcsin(HANDLE_GAP / self.handle_radius))
 
 
-def door_direction(beta: float) -> np.ndarray:
-    """(3,) unit direction from the hinge to the door's free edge, microwave frame."""
-    return np.array([-np.sin(beta), -np.cos(beta), 0.0])
+def door_direction(beta: float, side: float = 1.0) -> np.ndarray:
+    """(3,) unit direction from the hinge to the door's free edge, microwave frame
+    (`side`: `MicrowaveGeometry.hinge_side`)."""
+    return np.array([-np.sin(beta), -side * np.cos(beta), 0.0])
 
 
-def door_outer_normal(beta: float) -> np.ndarray:
-    """(3,) unit normal of the door's outer face, microwave frame."""
-    return np.array([-np.cos(beta), np.sin(beta), 0.0])
+def door_outer_normal(beta: float, side: float = 1.0) -> np.ndarray:
+    """(3,) unit normal of the door's outer face, microwave frame (`side` as above)."""
+    return np.array([-np.cos(beta), side * np.sin(beta), 0.0])
 
 
 class CloseMicrowave(Task):
@@ -197,12 +201,13 @@ class CloseMicrowave(Task):
     def _keep_clear(self, microwave: Placement, angle: float) -> list[tuple[float, float]]:
         """(x, y) points distractors keep 15 cm from: the body, the door's swing, the approach."""
         g = self.geometry
+        side = g.hinge_side
         hinge = g.hinge_local[:2]
         local = [np.zeros(2), np.array([0.0, 0.1]), np.array([0.0, -0.1]), hinge]
         for beta in (angle, angle / 2):
             for s in (0.1, 0.2):
-                local.append(hinge + s * door_direction(beta)[:2])
-        local.append(hinge + 0.13 * door_direction(angle)[:2] + 0.06 * door_outer_normal(angle)[:2])
+                local.append(hinge + s * door_direction(beta, side)[:2])
+        local.append(hinge + 0.13 * door_direction(angle, side)[:2] + 0.06 * door_outer_normal(angle, side)[:2])
         rot = yaw_matrix(microwave.yaw)[:2, :2]
         return [tuple(np.asarray(microwave.pos[:2]) + rot @ p) for p in local]
 
@@ -218,6 +223,7 @@ class CloseMicrowave(Task):
         def add(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             depth, width, height = g.body_size
             t = g.wall
+            side = g.hinge_side
             pos = [microwave.pos[0], microwave.pos[1], config.table.top_z + microwave.pos[2]]
             body = spec.worldbody.add_body(name=MICROWAVE, pos=pos, quat=list(yaw_quat(microwave.yaw)))
             shell = list(g.shell_rgba)
@@ -226,10 +232,10 @@ class CloseMicrowave(Task):
             body.add_geom(name=f"{MICROWAVE}_floor", type=box, size=[depth / 2, width / 2, t / 2], pos=[0, 0, t / 2], rgba=shell)
             body.add_geom(name=f"{MICROWAVE}_roof", type=box, size=[depth / 2, width / 2, t / 2], pos=[0, 0, height - t / 2], rgba=shell)
             back_half = (width - t - g.panel_width) / 2  # between the left wall and the panel
-            back_y = width / 2 - t - back_half
+            back_y = side * (width / 2 - t - back_half)
             body.add_geom(name=f"{MICROWAVE}_back", type=box, size=[t / 2, back_half, inner_h], pos=[depth / 2 - t / 2, back_y, height / 2], rgba=shell)
-            body.add_geom(name=f"{MICROWAVE}_left", type=box, size=[depth / 2, t / 2, inner_h], pos=[0, width / 2 - t / 2, height / 2], rgba=shell)
-            panel_y = -width / 2 + g.panel_width / 2
+            body.add_geom(name=f"{MICROWAVE}_left", type=box, size=[depth / 2, t / 2, inner_h], pos=[0, side * (width / 2 - t / 2), height / 2], rgba=shell)
+            panel_y = side * (-width / 2 + g.panel_width / 2)
             body.add_geom(name=f"{MICROWAVE}_panel", type=box, size=[depth / 2, g.panel_width / 2, inner_h], pos=[0, panel_y, height / 2], rgba=[0.3, 0.3, 0.32, 1.0])
             body.add_geom(  # keypad, visual only
                 type=box, size=[0.001, g.panel_width * 0.35, inner_h * 0.6], pos=[-depth / 2 - 0.001, panel_y, height / 2],
@@ -238,26 +244,26 @@ class CloseMicrowave(Task):
             # The door body is built at its initial angle, and the joint's `ref` says so:
             # qpos0 (what a reset restores) is that angle and qpos 0 is shut.
             door = body.add_body(
-                name=DOOR, pos=list(g.hinge_local), quat=[float(np.cos(angle / 2)), 0.0, 0.0, float(-np.sin(angle / 2))],
+                name=DOOR, pos=list(g.hinge_local), quat=[float(np.cos(angle / 2)), 0.0, 0.0, float(-side * np.sin(angle / 2))],
             )
             door.add_joint(
-                name=HINGE, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 0.0, -1.0],
+                name=HINGE, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 0.0, -side],
                 range=[-g.overtravel, g.max_angle], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                 damping=g.hinge_damping, frictionloss=g.hinge_friction, armature=0.005, ref=angle,
             )
             wd, hd, td = g.door_width, g.door_height, g.door_thickness
             door.add_geom(
-                name=f"{DOOR}_geom", type=box, size=[td / 2, wd / 2, hd / 2], pos=[0, -wd / 2, 0],
+                name=f"{DOOR}_geom", type=box, size=[td / 2, wd / 2, hd / 2], pos=[0, -side * wd / 2, 0],
                 mass=g.door_mass * 0.9, rgba=list(g.door_rgba), friction=[0.8, 0.01, 0.0001],
             )
             door.add_geom(  # window, visual only
-                type=box, size=[0.001, wd * 0.3, hd * 0.32], pos=[-td / 2 - 0.001, -wd * 0.45, 0],
+                type=box, size=[0.001, wd * 0.3, hd * 0.32], pos=[-td / 2 - 0.001, -side * wd * 0.45, 0],
                 rgba=[0.1, 0.12, 0.15, 1.0], contype=0, conaffinity=0,
             )
             standoff, hw, hh = g.handle_size
             door.add_geom(
                 name=HANDLE, type=box, size=[standoff / 2, hw / 2, hh / 2],
-                pos=[-td / 2 - standoff / 2, -g.handle_radius, 0], mass=g.door_mass * 0.1,
+                pos=[-td / 2 - standoff / 2, -side * g.handle_radius, 0], mass=g.door_mass * 0.1,
                 rgba=[0.2, 0.2, 0.2, 1.0],
             )
 
@@ -287,7 +293,7 @@ class CloseMicrowave(Task):
         body's front face: 0 when the handle side touches the body, negative if pressed in."""
         g = self.geometry
         door = env.body_pose(DOOR)
-        point = door[:3, :3] @ np.array([g.door_thickness / 2, -g.handle_radius, 0.0]) + door[:3, 3]
+        point = door[:3, :3] @ np.array([g.door_thickness / 2, -g.hinge_side * g.handle_radius, 0.0]) + door[:3, 3]
         frame = self.microwave_frame(env)
         local = frame[:3, :3].T @ (point - frame[:3, 3])
         return float(-g.body_size[0] / 2 - local[0])
@@ -314,10 +320,10 @@ class CloseMicrowave(Task):
         face (negative: pressing into it) at door angle `beta`; pointing down, the
         TCP x axis along the push direction."""
         g = self.geometry
-        outer = door_outer_normal(beta)
+        outer = door_outer_normal(beta, g.hinge_side)
         radius = self.push_fraction * g.door_width
         offset = g.door_thickness / 2 + FINGER_HALF_X + gap
-        local = g.hinge_local + radius * door_direction(beta) + offset * outer
+        local = g.hinge_local + radius * door_direction(beta, g.hinge_side) + offset * outer
         local[2] = g.hinge_local[2] + g.door_height / 2 - self.below_top
         rot = frame[:3, :3]
         x = rot @ -outer
@@ -337,6 +343,6 @@ class CloseMicrowave(Task):
         )
         plan.append(Keyframe(plan[-1].tcp_pose, 1.0, 0.5))
         back = plan[-1].tcp_pose.copy()
-        back[:3, 3] += 0.06 * (frame[:3, :3] @ door_outer_normal(0.0)) + np.array([0.0, 0.0, 0.04])
+        back[:3, 3] += 0.06 * (frame[:3, :3] @ door_outer_normal(0.0, self.geometry.hinge_side)) + np.array([0.0, 0.0, 0.04])
         plan.append(Keyframe(back, 1.0, 1.2))
         return plan
