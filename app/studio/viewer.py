@@ -20,9 +20,11 @@ from app.studio.latency import RedrawStats
 from app.studio.panels.calibration import CalibrationPanel
 from app.studio.panels.common import FINAL_STATES, StudioContext
 from app.studio.panels.demo import DemoPanel, show_demo
+from app.studio.panels.episodes import EpisodesPanel
 from app.studio.panels.execute import ExecutePanel
 from app.studio.panels.refine import RefinePanel
 from app.studio.panels.rollouts import RolloutsPanel
+from app.studio.panels.teleop import EstopButton, TeleopPanel
 from app.studio.panels.timeline import TimelinePanel
 from app.studio.scene import StudioScene
 
@@ -51,12 +53,16 @@ class StudioViewer:
         self.scene = StudioScene(server)
         self.ctx = StudioContext(service=service, server=server, scene=self.scene, api_url=api_url)
         gui = server.gui
+        # The e-stop heads the panel, above every folder (each robot folder repeats it).
+        self.estop = EstopButton(self.ctx, gui, hint="stop every robot now: teleop, rollout or replay")
         self.demo = DemoPanel(self.ctx, gui)
         self.timeline = TimelinePanel(self.ctx, gui)
         self.refine = RefinePanel(self.ctx, gui, debounce_s=debounce_s)
         self.execute = ExecutePanel(self.ctx, gui, self.refine)
         self.rollouts = RolloutsPanel(self.ctx, gui, self.timeline)
         self.calibration = CalibrationPanel(self.ctx, gui)
+        self.teleop = TeleopPanel(self.ctx, gui)
+        self.episodes = EpisodesPanel(self.ctx, gui, self.timeline)
         self.ctx.spawn("Open the studio", self._open_first_demo)
 
     # ------------------------------------------------------------------ facts
