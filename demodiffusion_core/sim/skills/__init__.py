@@ -7,7 +7,7 @@ trains on instead: variants of seven skills a DROID-like prior knows,
 - close_lid: chests, boxes, cases, trunks (a lid on a horizontal hinge);
 - close_door: cabinets, cupboards, safes, lockers (a door on a vertical hinge, on
   the left or the right edge);
-- drag: crates, trays, bins, tubs dragged to the left or right;
+- drag: crates, trays, bins, tubs dragged to the left, the right or toward the robot;
 - wipe: sponges, cloths, rags, dusters stroked left, right, forward or back;
 - place: mugs, cups, pots, jars put on trays, mats, boards, coasters;
 - pick: blocks, cubes, cans, bricks pinched from above and lifted;

@@ -49,11 +49,12 @@ class CloseLid(SkillVariant, CloseLaptop):
     skill = "close_lid"
 
     def __init__(self, name: str, prompt: str, geometry: LaptopGeometry, *, nominal_xy: tuple[float, float],
-                 nominal_angle: float) -> None:
+                 nominal_angle: float, nominal_yaw: float = 0.0) -> None:
         super().__init__(geometry)
         self._set_identity(name, prompt, "the lid's hinge angle is below 10 degrees at the end of the episode")
         self.nominal_xy = nominal_xy
         self.nominal_angle = nominal_angle
+        self.nominal_yaw = nominal_yaw
         hinge_reach = 0.66 - geometry.base_size[0] / 2  # base centre x that puts the hinge at 0.66 m
         self.reachable_x = (0.38, hinge_reach)
 
@@ -79,8 +80,13 @@ def sample_close_lid(rng: np.random.Generator, index: int) -> CloseLid:
     hinge_x = rng.uniform(0.57, 0.62)
     xy = (float(hinge_x - depth / 2), float(rng.uniform(-0.12, 0.12)))
     prompt = pick(rng, LID_PROMPTS).format(colour=colour, obj=obj)
-    return CloseLid(f"close_{obj}_{index:02d}", prompt, geometry, nominal_xy=xy,
-                    nominal_angle=float(np.radians(rng.uniform(85.0, 108.0))))
+    angle = float(np.radians(rng.uniform(85.0, 108.0)))
+    # turned toward the robot by up to 30 degrees, about the hinge's centre
+    yaw = float(np.radians(rng.uniform(-30.0, 30.0)))
+    hinge = np.array([xy[0] + depth / 2, xy[1]])
+    centre = hinge - depth / 2 * np.array([np.cos(yaw), np.sin(yaw)])
+    return CloseLid(f"close_{obj}_{index:02d}", prompt, geometry, nominal_xy=(float(centre[0]), float(centre[1])),
+                    nominal_angle=angle, nominal_yaw=yaw)
 
 
 class CloseDoor(SkillVariant, CloseMicrowave):

@@ -2,7 +2,7 @@
 
 `DragContainer` reuses the basket task's open box, pinch-the-wall grasp and drag
 (`sim.tasks.drag_basket`) with crates, trays, bins and tubs of other sizes, masses
-and plate friction, dragged to the robot's left or right. `WipeWith` reuses the
+and plate friction, dragged to the robot's left or right or toward it. `WipeWith` reuses the
 tissue task's flat pinch-and-stroke (`sim.tasks.wipe_table`) with sponges, cloths,
 rags and dusters of other sizes, stroked left, right, forward or back.
 
@@ -25,8 +25,10 @@ CONTAINER_KINDS: dict[str, tuple[tuple[float, float], ...]] = {
     "bin": ((0.12, 0.14), (0.10, 0.12), (0.09, 0.12), (0.15, 0.3)),
     "tub": ((0.14, 0.17), (0.14, 0.17), (0.05, 0.06), (0.15, 0.3)),
 }
-DRAG_PROMPTS = ("drag the {colour} {obj} to the {direction}", "pull the {obj} to the {direction}",
-                "slide the {colour} {obj} over to the {direction}", "move the {obj} to the {direction} side")
+DRAG_PROMPTS = ("drag the {colour} {obj} {word}", "pull the {obj} {word}", "slide the {colour} {obj} over {word}",
+                "move the {obj} {word}")
+#: How drag prompts name a direction ("back" is toward the robot).
+DRAG_WORDS = {"left": "to the left", "right": "to the right", "back": "toward you"}
 
 #: Wiping tools: name -> ((length), (width), (thickness), (mass)) ranges; the fingers
 #: close across the width (the open gripper spans 8 cm).
@@ -43,7 +45,7 @@ WIPE_WORDS = {"left": "to the left", "right": "to the right", "forward": "away f
 
 
 class DragContainer(SkillVariant, DragBasket):
-    """Drag an open container (crate, tray, bin, tub) to the robot's left or right."""
+    """Drag an open container (crate, tray, bin, tub) to the robot's left or right, or toward it."""
 
     skill = "drag"
 
@@ -74,10 +76,11 @@ def sample_drag(rng: np.random.Generator, index: int) -> DragContainer:
         plate=plate, mass=rng.uniform(m0, m1), plate_friction=(rng.uniform(0.35, 0.6), 0.005, 0.0001),
         grip_depth=min(0.019, 0.5 * (height - plate) + 0.004), rgba=COLOURS[colour],
     )
-    direction = pick(rng, ("left", "right"))
+    direction = pick(rng, DRAG_WORDS)
     vec = DIRECTIONS[direction]
-    xy = (float(rng.uniform(0.46, 0.56)), float(-vec[1] * rng.uniform(0.04, 0.10)))
-    prompt = pick(rng, DRAG_PROMPTS).format(colour=colour, obj=obj, direction=direction)
+    start = np.array([0.51, 0.0]) - np.asarray(vec[:2]) * rng.uniform(0.04, 0.10) + rng.uniform(-0.04, 0.04, 2)
+    xy = (float(start[0]), float(start[1]))
+    prompt = pick(rng, DRAG_PROMPTS).format(colour=colour, obj=obj, word=DRAG_WORDS[direction])
     return DragContainer(f"drag_{obj}_{index:02d}", prompt, geometry, nominal_xy=xy, direction=vec,
                          drag_distance=float(rng.uniform(0.15, 0.21)))
 

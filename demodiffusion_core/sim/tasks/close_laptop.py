@@ -127,6 +127,8 @@ class CloseLaptop(Task):
     #: Nominal laptop: base centre 52 cm in front of the robot, hinge at x = 0.62 m.
     nominal_xy: ClassVar[tuple[float, float]] = (0.52, 0.0)
     nominal_angle: ClassVar[float] = float(np.radians(105.0))
+    #: Nominal yaw of the laptop frame, radians (0: facing the robot).
+    nominal_yaw: ClassVar[float] = 0.0
     #: Evaluation region at spread 1: +-5 cm, +-10 degrees yaw, lid angle +-5 degrees.
     position_range: ClassVar[float] = 0.05
     yaw_range: ClassVar[float] = float(np.radians(10.0))
@@ -145,7 +147,7 @@ class CloseLaptop(Task):
 
     def nominal_layout(self) -> Layout:
         x, y = self.nominal_xy
-        return Layout((Placement(LAPTOP, (x, y, 0.0), 0.0),), params=((LID_ANGLE, self.nominal_angle),))
+        return Layout((Placement(LAPTOP, (x, y, 0.0), self.nominal_yaw),), params=((LID_ANGLE, self.nominal_angle),))
 
     def sample_layout(self, rng: np.random.Generator, *, spread: float = 1.0, distractors: int = 0) -> Layout:
         check_rng(rng)
@@ -153,7 +155,7 @@ class CloseLaptop(Task):
         count = whole_distractor_count(distractors)
         xy = np.asarray(self.nominal_xy) + rng.uniform(-1.0, 1.0, 2) * self.position_range * spread
         xy = np.clip(xy, [self.reachable_x[0], self.reachable_y[0]], [self.reachable_x[1], self.reachable_y[1]])
-        yaw = float(rng.uniform(-1.0, 1.0) * self.yaw_range * spread)
+        yaw = float(self.nominal_yaw + rng.uniform(-1.0, 1.0) * self.yaw_range * spread)
         angle = float(np.clip(self.nominal_angle + rng.uniform(-1.0, 1.0) * self.angle_range * spread, *self.angle_limits))
         laptop = Placement(LAPTOP, (float(xy[0]), float(xy[1]), 0.0), yaw)
         return Layout((laptop,), sample_distractors(rng, count, self._keep_clear(laptop)), ((LID_ANGLE, angle),))
