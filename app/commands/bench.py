@@ -10,7 +10,7 @@ from app.output import emit
 from demodiffusion_core.errors import ValidationError
 
 #: Each names a module `bench.<name>` with `run(repeats, **options) -> dict` and `describe(dict) -> str`.
-BENCHMARKS = ("retarget", "sim", "policy", "refine", "triangulate", "mediapipe", "api", "studio", "fidelity")
+BENCHMARKS = ("retarget", "sim", "policy", "refine", "triangulate", "mediapipe", "api", "studio", "fidelity", "teleop")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -10,7 +10,8 @@ gripper command, into one action for a `RobotEnvironment`:
    velocity, and the session must pass the start check again before it moves.
 3. **Start check** (on every engagement): the IK of the target, warm-started from the
    robot's joints, must be reachable and within `start_max_joint_delta` rad of the
-   robot on every joint, else the controller refuses to engage and says why. We use
+   robot on every joint, else the controller refuses to engage and says why (and
+   checks again 3 times a second while the operator brings the target back). We use
    GELLO's numbers as the reference: GELLO refuses to start when the leader arm is
    more than 0.8 rad from the follower on any joint, then moves at most 0.05 rad per
    step toward it. GELLO steps at its control rate (100 Hz by default: 5 rad/s);
@@ -57,6 +58,8 @@ GELLO_START_MAX_JOINT_DELTA = 0.8
 GELLO_RAMP_STEP = 0.05
 #: IK iterations of the start check (from the robot's joints, not a previous solution).
 START_IK_ITERATIONS = 100
+#: While refused, the start check runs again every this many ticks (3 times a second).
+RECHECK_TICKS = 5
 
 
 @dataclass(frozen=True)
@@ -191,6 +194,7 @@ class TeleopController:
         self._state: TeleopState = "idle"
         self._message = "waiting for the operator: hold the clutch to move"
         self._q_goal: np.ndarray | None = None
+        self._refused_ticks = 0
         self._gripper: float | None = None
         self._history: deque[np.ndarray] = deque(maxlen=policy.config.n_obs_steps if policy is not None else 1)
         self._generator = torch.Generator().manual_seed(self.config.seed)
@@ -264,6 +268,12 @@ class TeleopController:
                               f"{self.config.deadman_s:g} s): zero velocity; move the target to resume", inp)
         gripper = float(inp.gripper >= GRIPPER_CLOSE_AT)
         moving = self._state in MOVING_STATES
+        if not moving and self._state == "refused":
+            # A refused target is checked again every RECHECK_TICKS ticks only: the check
+            # solves the IK from the robot's joints (START_IK_ITERATIONS), costly each tick.
+            self._refused_ticks += 1
+            if self._refused_ticks % RECHECK_TICKS:
+                return self._hold(start, "refused", self._message, inp)
         warm = self._q_goal if moving and self._q_goal is not None else q
         q_goal, reason = self._solve(inp.tcp_pose, warm, self.config.ik_iterations if moving else START_IK_ITERATIONS)
         if reason:
@@ -309,6 +319,8 @@ class TeleopController:
     def _hold(self, start: float, state: TeleopState, message: str, inp: OperatorInput | None = None) -> TeleopCommand:
         self._set(state, message)
         self._q_goal = None  # every new engagement passes the start check again
+        if state != "refused":
+            self._refused_ticks = 0
         action = np.zeros(8)
         action[7] = self._gripper or 0.0
         return TeleopCommand(action, state, message, None if inp is None else inp.time, None, action[None],

@@ -82,27 +82,39 @@ class ImageViews:
 
     Use as a context manager (it opens and closes the graphs)."""
 
-    def __init__(self, estimator: FrameHandEstimator, cameras: Sequence[str]) -> None:
+    def __init__(self, estimator: FrameHandEstimator, cameras: Sequence[str], *, parallel: bool = True) -> None:
         self.estimator = estimator
         self.cameras = tuple(cameras)
+        self.parallel = parallel and len(self.cameras) > 1
         self._stack = contextlib.ExitStack()
         self._detect: dict[str, Callable[[np.ndarray], HandDetection | None]] = {}
+        self._pool = None
 
     def __enter__(self) -> "ImageViews":
         for name in self.cameras:
             self._detect[name] = self._stack.enter_context(self.estimator.video_session())
+        if self.parallel:  # one worker per view: the graphs run their native code outside the GIL
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = self._stack.enter_context(ThreadPoolExecutor(len(self.cameras), "teleop-view"))
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stack.close()
         self._detect.clear()
+        self._pool = None
 
     def detect(self, frames: dict[str, np.ndarray], time: float) -> LiveViews:
-        """The hand in one frame (H, W, 3) uint8 RGB per camera, captured at `time`."""
+        """The hand in one frame (H, W, 3) uint8 RGB per camera, captured at `time`
+        (the views are estimated in parallel threads unless `parallel=False`)."""
         missing = [c for c in self.cameras if c not in frames]
         if missing or not self._detect:
             raise ValidationError(f"frames: missing cameras {missing}" if missing else "ImageViews used outside `with`")
-        return LiveViews.from_detections({c: self._detect[c](check_frame(frames[c], c)) for c in self.cameras}, time)
+        checked = {c: check_frame(frames[c], c) for c in self.cameras}
+        if self._pool is None:
+            return LiveViews.from_detections({c: self._detect[c](checked[c]) for c in self.cameras}, time)
+        futures = {c: self._pool.submit(self._detect[c], checked[c]) for c in self.cameras}
+        return LiveViews.from_detections({c: futures[c].result() for c in self.cameras}, time)
 
 
 @dataclass(frozen=True, eq=False)
