@@ -36,7 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "human demonstrations, generate the pre-training dataset and render rollouts.")
     simsub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", required=True)
 
-    t = simsub.add_parser("tasks", help="list the tasks", description="Each task's name, prompt and success rule.")
+    t = simsub.add_parser("tasks", help="list the tasks", description="Each task's name, prompt and success rule: the "
+                          "paper tasks (default), or the generalist pre-training family's variants (--family generalist).")
+    t.add_argument("--family", choices=("paper", "generalist"), default="paper",
+                   help="paper (default: the eight evaluation tasks) or generalist (the pre-training skill family)")
+    t.add_argument("--variants-per-skill", type=int, default=8, help="generalist family: variants of each skill (8)")
+    t.add_argument("--family-seed", type=int, default=0, help="generalist family: which variants (default 0)")
     _json_flag(t)
     t.set_defaults(func=run_tasks)
 
@@ -170,7 +175,14 @@ def _task(name: str):
 def run_tasks(args: argparse.Namespace) -> int:
     from demodiffusion_core.sim.tasks import TASK_CLASSES
 
-    tasks = [cls().describe() for cls in TASK_CLASSES.values()]
+    if args.family == "generalist":
+        from demodiffusion_core.sim.skills import training_family
+
+        _positive("variants-per-skill", args.variants_per_skill)
+        _non_negative("family-seed", args.family_seed)
+        tasks = [t.describe() for t in training_family(args.variants_per_skill, args.family_seed)]
+    else:
+        tasks = [cls().describe() for cls in TASK_CLASSES.values()]
     emit({"tasks": tasks}, args.json, _human_tasks)
     return 0
 

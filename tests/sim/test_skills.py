@@ -295,3 +295,13 @@ def test_a_door_hinged_on_the_right_mirrors_the_left_one():
     assert angle_l == pytest.approx(angle_r) and gap_l == pytest.approx(gap_r)
     assert gap_l > 0.05, "the door starts open"
     assert results == [True, True]
+
+
+def test_cli_lists_the_family(capsys):
+    assert main(["sim", "tasks", "--family", "generalist", "--variants-per-skill", "2", "--family-seed", "4",
+                 "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)["tasks"]
+    assert listed == [t.describe() for t in training_family(2, 4)]
+    assert {t["skill"] for t in listed} == set(SKILL_SAMPLERS)
+    assert main(["sim", "tasks", "--json"]) == 0
+    assert [t["name"] for t in json.loads(capsys.readouterr().out)["tasks"]] == list(TASK_CLASSES)
