@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.install-stamp
 DEMO   := demodiffusion_core/data/closelaptop_righthand_3d_keypoints.npy
 OUT    := recordings/closelaptop
 
-.PHONY: install studio demo test bench policy clean
+.PHONY: install studio demo test bench policy clean verify-lerobot
 
 $(STAMP): pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -60,6 +60,13 @@ policy: install
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 1600 --seed 0 --out $(DATASET)
 	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) --out demodiffusion_core/data/policy-default.ckpt \
 		--loss-plot docs/policy-loss.png --resume
+
+# LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
+# (tests/interop/test_lerobot_compat.py). Makes .venv-lerobot on first run: lerobot-dataset
+# 0.4.4 + PyPI's CUDA torch 2.10 / torchvision 0.25, about 6 GB and 10-20 minutes to
+# download, so it is not part of `make test` (README "Interop").
+verify-lerobot: install
+	DEMODIFFUSION_LEROBOT=1 $(PY) -m pytest tests/interop/test_lerobot_compat.py -v
 
 clean:
 	rm -rf $(VENV) .pytest_cache

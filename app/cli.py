@@ -13,9 +13,11 @@ from typing import Sequence
 from demodiffusion_core.errors import DemoDiffusionError
 
 from app.commands import bench, calibrate, capture, evaluate, process_demo, retarget, rollout, sim, studio, train, triangulate
+from app.commands import export
 
 #: Each module contributes `register(subparsers)`; its parsers set `func`.
-COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo, triangulate, calibrate, capture)
+COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo, triangulate, calibrate, capture,
+            export)
 
 
 def build_parser() -> argparse.ArgumentParser:
