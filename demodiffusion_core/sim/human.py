@@ -1,35 +1,43 @@
-"""Synthetic human hand demonstrations (issue 3, item 4).
+"""Synthetic human hand demonstrations (issue 3 item 4; a person, not the robot: issue 12 item 3).
 
-A kinematic right hand performs a task's scripted expert plan at a person's pace, and
-is "captured" as 21 keypoints with tracking noise, glitches and dropouts. The result
-is a `HandTrajectory` like the authors' release demos, plus the ground truth it was
-made from, so that every difference between human and robot is a documented,
-reportable parameter (`HumanDemoParams`) and none is hidden in the code.
+A kinematic right hand does a task the way a person does it and is "captured" as 21
+keypoints with tracking noise, glitches and dropouts. The result is a `HandTrajectory`
+like the authors' release demos, plus the ground truth it was made from, so that every
+difference between human and robot is a documented, reportable parameter
+(`HumanDemoParams`) and none is hidden in the code. Why each number is what it is:
+the docstrings below, `sim.human_strategies`, `sim.human_noise` and docs/human-model.md.
 
-Pipeline of `synthesize_demo`:
+Pipeline of `synthesize_demo` (strategy "person", the default):
 
-1. `TaskEnv(task, layout)` is reset and `task.expert_plan(env)` gives the robot's TCP
-   keyframes, from the robot's ready pose.
-2. Human timing: every segment lasts at least what the robot plan gives it, and long
-   enough that a minimum-jerk move peaks at the human's wrist speed
-   (`peak_speed_m_s`, `peak_angular_speed_rad_s`); durations are divided by `speed`
-   and rounded to whole frames. The hand rests `start_hold_s` before and
-   `end_hold_s` after. An optional smooth monotone time warp (`warp_amplitude`)
-   makes the pace uneven within the demo, as a person's is.
-3. Grasp geometry: the human holds objects at a grasp point `g` in the hand frame,
-   `wrist_back` metres in front of the wrist along the approach axis plus a lateral
-   offset; the hand frame is the TCP target rotated by a small offset (both plus a
-   per-demo random jitter). Wrist pose W = T_tcp @ [R_off, 0; 0, 1] shifted so that
-   W @ g = the TCP target position.
-4. Finger flexion: the gripper closing (1 = closed) maps linearly to an aperture
-   |thumb tip - mean finger tip| between `open_aperture_m` (times the hand's scale)
-   and `grasp_aperture_m` (object-size independent), reached with a minimum-jerk
-   finger motion lasting `finger_motion_s` from the moment the robot would command
-   the gripper.
-5. The kinematic hand of `demodiffusion_core.sim.hand_model` (`canonical_hand`,
-   placed at each wrist pose) builds the 21 keypoints for each frame's aperture.
-6. Capture: Gaussian noise (`noise_sigma_m`, time-correlated), glitch bursts
-   (`glitch_rate_hz`), keypoint and whole-frame dropouts (NaN, invalid).
+1. `TaskEnv(task, layout)` is reset and the task's human strategy
+   (`sim.human_strategies.strategy_for`) reads the privileged object state, as the
+   experts do, and gives *hand* keyframes: palm-frame poses that put a point of the
+   hand (finger pads, palm, pinch, ...) on a contact point of the object, with the
+   hand turned relative to the object and a finger closure of the strategy's posture.
+   The hand starts at rest (`REST_WRIST_M`), not at the robot's ready pose. The
+   expert plan is not read.
+2. Human timing (`human_timing`): every segment lasts at least what the strategy asks
+   (a slow final approach, 0.4 s finger motions) and long enough that a minimum-jerk
+   move peaks at the human's wrist speed (`peak_speed_m_s`,
+   `peak_angular_speed_rad_s`); durations are divided by `speed` and rounded to whole
+   frames; rests of `start_hold_s` / `end_hold_s`; an optional smooth monotone time
+   warp (`warp_amplitude`). Poses and closures follow the same minimum-jerk law.
+3. A per-demo jitter moves and turns the hand about its contact point
+   (`grasp_jitter_m`, `rotation_jitter_rad`).
+4. The hand model (`hand_model.palm_frame_keypoints`) gives the 21 keypoints of each
+   frame's closure, placed at the palm pose. The retargeting frame, the aperture
+   |B - C| and the TCP (with the one `PANDA_TOOL_OFFSET`) follow from the keypoints,
+   never the other way round.
+5. Capture: an optional rig calibration error (one rigid transform), AR(1) Gaussian
+   noise, glitch bursts in which keypoints go off and stay off for a while, keypoint
+   and whole-frame dropouts (NaN, invalid); sized from the release demo
+   (`sim.human_noise`).
+
+Strategy "robot_plan" (and any task without a human strategy, such as a test's toy
+task) is the human before issue 12: the robot expert's TCP keyframes from the robot's
+ready pose, the hand's grasp point `wrist_back` in front of the wrist held on the TCP,
+fingers closing when the robot's gripper would; retargeting it with its own grasp
+point (`HumanDemoParams.grasp_point`) recovers the expert plan.
 
 The hand model itself (`HandShape`, `FingerFlexion`, `sample_hand_shape`,
 `aperture_range`, `canonical_hand`, `hand_keypoints`, `CHAINS`, ...) lives in
@@ -148,27 +156,57 @@ class HumanDemoParams:
         flexion: the hand's open and closed postures.
         shape: the hand; None draws one per demo with `sample_hand_shape`.
     Capture (tracking):
+        The capture defaults are sized from the release demo's measured tracking
+        statistics (`sim.human_noise.tracking_statistics`, `RELEASE_STATISTICS`;
+        command and numbers in that module and in docs/human-model.md): outside its
+        glitch, bone-length std median 1.8 mm (0.5-4.5 mm per bone) and keypoint
+        second-difference std 1.73 mm per axis; one glitch burst of 6.5 s in 18.8 s in
+        which 25 % of the keypoints are off per frame (staying off the next frame with
+        probability 0.51), 44 mm median / 66 mm p90 from the trend.
         noise_sigma_m: Gaussian keypoint noise per axis, metres, independent between
-            keypoints and axes (default 0.003: outside its glitch the release demo's
-            bone lengths have a standard deviation of 3-7 mm, MAD 1-3 mm, i.e.
-            2-5 mm per keypoint).
+            keypoints and axes. Default 0.0013: a bone's length then varies with std
+            about sqrt(2) sigma; on our synthetic demos 1.3 mm gives a bone-length std
+            median of 1.78 mm (release: 1.80).
         noise_correlation_s: time constant of the noise, seconds: a first-order
             autoregressive process with stationary standard deviation noise_sigma_m
-            (0 = white). Default 0.5: the release demo's typical frame-to-frame
-            jitter is small (robust std of keypoint second differences 1.0-1.5 mm,
-            motion included), which white 3 mm noise (7 mm) contradicts; 3 mm with
-            0.5 s gives 2.2 mm. Its large, short-lived errors are heavy-tailed jumps,
-            modelled by the glitches below.
-        glitch_rate_hz: expected tracking-glitch bursts per second (default 0.05:
-            the release demo has one burst, about 2.7 s long with ~2-3 cm errors, in
-            18.8 s).
-        glitch_duration_s: (min, max) seconds of a burst, uniform (default (0.5, 3.0)).
-        glitch_sigma_m: standard deviation of the keypoint error during a burst, per
-            axis, metres (default 0.015).
+            (0 = white). Default 0.2: with sigma 1.3 mm it gives a second-difference
+            std of 1.5-1.7 mm on our demos, motion included (release: 1.73); white
+            noise of that sigma gives 3.2 mm, 0.5 s gives 1.1 mm. Error common to the
+            whole hand (a rigid offset) changes neither statistic: it is the
+            calibration error below.
+        glitch_rate_hz: expected tracking-glitch bursts per second (default 0.053:
+            the release demo's one burst in 18.8 s).
+        glitch_duration_s: (min, max) seconds of a burst, uniform (default (3.25,
+            9.75): +-50 % around the release demo's one burst of 6.5 s).
+        glitch_off_fraction: fraction of keypoints off in a frame of a burst (default
+            0.375: with the errors below, 2/3 of the off keypoints land beyond the 3 cm
+            the measurement detects, so it measures 0.25, as on the release demo).
+        glitch_persistence: probability that a keypoint off stays off the next frame
+            (default 0.51, measured); its error is kept while it stays off (the
+            release alternates between two triangulations of a keypoint).
+        glitch_sigma_m: standard deviation per axis of an off keypoint's error, metres
+            (default 0.024: of a 3D Gaussian of 24 mm, the errors beyond 3 cm have median
+            44 mm and 90th percentile 64 mm; release: 44 / 66 mm).
         dropout_prob: probability that a keypoint is missing in a frame (NaN,
             invalid), independently (default 0.005).
         frame_dropout_prob: probability that a whole frame is missing (hand not
             detected; default 0.01). The release demo itself has no missing frames.
+        calibration_error_m, calibration_error_rad: an optional error of the capture
+            rig's calibration: one rigid transform of the whole tracked hand per demo,
+            a translation ~ N(0, calibration_error_m) and a rotation ~ N(0,
+            calibration_error_rad) per axis about `RIG_CENTRE_M` (`calibration_error`).
+            Default 0 (off). `RELEASE_CALIBRATION_ERROR_M` (0.012) is the size of the
+            authors' own rig corrections (see there).
+    Strategy:
+        strategy: "person" (default): the task's human strategy
+            (`sim.human_strategies`); tasks without one fall back to "robot_plan":
+            the robot expert's keyframes with the hand's grasp point (wrist_back,
+            lateral_offset, rotation_offset) on the TCP, the human before issue 12.
+        In "person" mode grasp_jitter_m and rotation_jitter_rad move and turn the
+        hand about its contact point, once per demo; wrist_back, lateral_offset,
+        rotation_offset, open_aperture_m, grasp_aperture_m, finger_motion_s and
+        flexion are the robot-plan human's only (a person's posture and finger timing
+        come from the strategy).
     """
 
     wrist_back: float = 0.12
@@ -189,11 +227,13 @@ class HumanDemoParams:
     finger_motion_s: float = 0.4
     flexion: FingerFlexion = field(default_factory=FingerFlexion)
     shape: HandShape | None = None
-    noise_sigma_m: float = 0.003
-    noise_correlation_s: float = 0.5
-    glitch_rate_hz: float = 0.05
-    glitch_duration_s: tuple[float, float] = (0.5, 3.0)
-    glitch_sigma_m: float = 0.015
+    noise_sigma_m: float = 0.0013
+    noise_correlation_s: float = 0.2
+    glitch_rate_hz: float = 0.053
+    glitch_duration_s: tuple[float, float] = (3.25, 9.75)
+    glitch_off_fraction: float = 0.375
+    glitch_persistence: float = 0.51
+    glitch_sigma_m: float = 0.024
     dropout_prob: float = 0.005
     frame_dropout_prob: float = 0.01
     strategy: str = "person"
@@ -220,10 +260,12 @@ class HumanDemoParams:
         for name in ("rate_hz", "peak_speed_m_s", "peak_angular_speed_rad_s", "speed",
                      "open_aperture_m", "grasp_aperture_m"):
             positive(name)
-        for name in ("dropout_prob", "frame_dropout_prob"):
+        for name in ("dropout_prob", "frame_dropout_prob", "glitch_persistence"):
             v = getattr(self, name)
             if not (0.0 <= v < 1.0):
                 raise ValidationError(f"{name}: {v!r}, expected a probability in [0, 1)")
+        if not 0.0 < self.glitch_off_fraction <= 1.0:
+            raise ValidationError(f"glitch_off_fraction: {self.glitch_off_fraction!r}, expected a fraction in (0, 1]")
         if not 0.0 <= self.warp_amplitude <= 0.9:
             raise ValidationError(f"warp_amplitude: {self.warp_amplitude!r}, expected a fraction in [0, 0.9]")
         if self.grasp_aperture_m > self.open_aperture_m:
@@ -292,6 +334,23 @@ class HumanDemo:
             (nominal plus jitter), metres.
         rotation_offset: (3, 3) hand frame relative to the TCP target in this demo.
         warped_time: (T,) the plan time (s) shown at each frame.
+        strategy: the task's strategy name ("robot_plan" for the expert-plan human).
+        description: what the hand does (the strategy's sentence).
+        hand_point: the hand point that makes the contacts (`HAND_POINTS`; "" for
+            the robot-plan human).
+        palm_poses: (T, 4, 4) true palm-frame poses (person only; None otherwise).
+        contact_frames: (K,) frames at which the strategy's contacts are reached
+            (person only): at frame contact_frames[i] the hand point of the clean
+            keypoints is at contact_points[i] (exactly without time warp).
+        contact_points: (K, 3) those contact points on the objects, world, metres
+            (with this demo's jitter shift).
+
+    For the person, `keyframes` and `start_pose` are palm-frame poses (Keyframe's
+    "gripper" is the finger closure), `gripper` is the finger closure per frame
+    (0 open .. 1 closed of the strategy's posture), `tcp_poses` is where retargeting
+    with `PANDA_TOOL_OFFSET` puts the TCP for the clean keypoints, `grasp_point` the
+    hand point in the palm frame at the strongest closure, `rotation_offset` the
+    per-demo jitter rotation.
     """
 
     hand: HandTrajectory
@@ -342,6 +401,12 @@ class HumanDemo:
             "grasp_point_m": [float(v) for v in self.grasp_point],
             "rotation_offset_rotvec": [float(v) for v in Rotation.from_matrix(self.rotation_offset).as_rotvec()],
             "retarget_tool_offset_m": [float(v) for v in retarget_tool_offset(self.params)],
+            "strategy": self.strategy,
+            "description": self.description,
+            "hand_point": self.hand_point,
+            "contacts": [{"frame": int(f), "point_m": [float(v) for v in p]}
+                         for f, p in zip(self.contact_frames if self.contact_frames is not None else [],
+                                         self.contact_points if self.contact_points is not None else [])],
         }
 
 
@@ -480,6 +545,34 @@ def _glitch_mask(n: int, rate_hz: float, params: HumanDemoParams, rng: np.random
     return mask
 
 
+def _glitch_errors(burst: np.ndarray, params: HumanDemoParams, rng: np.random.Generator) -> np.ndarray:
+    """(n, 21, 3) errors of the keypoints that are off inside glitch bursts (0 elsewhere).
+
+    Inside a burst each keypoint is off or on by a two-state Markov chain whose
+    stationary off fraction is `glitch_off_fraction` and whose off -> off probability
+    is `glitch_persistence` (so on -> off = f (1 - p) / (1 - f)); an off keypoint's error
+    ~ N(0, glitch_sigma_m) per axis is drawn when it goes off and kept while it stays off.
+    """
+    n = len(burst)
+    f, p = params.glitch_off_fraction, params.glitch_persistence
+    on_to_off = 1.0 if f >= 1.0 else min(1.0, f * (1.0 - p) / (1.0 - f))
+    draws = rng.random((n, NUM_KEYPOINTS))
+    fresh = rng.normal(0.0, 1.0, (n, NUM_KEYPOINTS, 3)) * params.glitch_sigma_m
+    out = np.zeros((n, NUM_KEYPOINTS, 3))
+    off = np.zeros(NUM_KEYPOINTS, dtype=bool)
+    current = np.zeros((NUM_KEYPOINTS, 3))
+    for t in range(n):
+        if not burst[t]:
+            off[:] = False
+            continue
+        stay = off & (draws[t] < p)
+        start = ~off & (draws[t] < (f if t == 0 or not burst[t - 1] else on_to_off))
+        current[start] = fresh[t, start]
+        off = stay | start
+        out[t, off] = current[off]
+    return out
+
+
 def _capture(clean: np.ndarray, params: HumanDemoParams, rng: np.random.Generator) -> HandTrajectory:
     """The tracked hand: calibration error (a rigid transform, off by default), AR(1)
     tracking noise, glitch bursts, keypoint and frame dropouts."""
@@ -489,8 +582,7 @@ def _capture(clean: np.ndarray, params: HumanDemoParams, rng: np.random.Generato
         measured = calibration_error(clean, params.calibration_error_m, params.calibration_error_rad,
                                      np.random.default_rng(rng.integers(1 << 63)))
     noisy = measured + _tracking_noise(clean.shape, params, rng)
-    glitch = _glitch_mask(n, params.rate_hz, params, rng)
-    noisy[glitch] += rng.normal(0.0, 1.0, (int(glitch.sum()), NUM_KEYPOINTS, 3)) * params.glitch_sigma_m
+    noisy += _glitch_errors(_glitch_mask(n, params.rate_hz, params, rng), params, rng)
     valid = rng.random((n, NUM_KEYPOINTS)) >= params.dropout_prob
     valid &= (rng.random(n) >= params.frame_dropout_prob)[:, None]
     noisy[~valid] = np.nan

@@ -73,10 +73,10 @@ ARC_STEP_RAD = float(np.radians(15.0))
 
 #: Finger postures (open c = 0 .. closed c = 1) a person uses, besides the relaxed
 #: `FingerFlexion()` of the hand model.
-#: A flat hand pressing on something: fingers straight (MCP/PIP 0-0.15 rad), the thumb
-#: resting beside the index (little abduction).
+#: A flat hand pressing on something: fingers straight (MCP/PIP 0-0.1 rad), the thumb
+#: in the palm's plane beside the index (no abduction), as a hand lies on a table.
 FLAT = FingerFlexion(mcp_open=0.0, mcp_closed=0.25, pip_open=0.05, pip_closed=0.25,
-                     thumb_abduction_open=0.15, thumb_abduction_closed=0.3, thumb_flex_open=0.0,
+                     thumb_abduction_open=0.0, thumb_abduction_closed=0.3, thumb_flex_open=0.0,
                      thumb_flex_closed=0.3, thumb_spread_open=0.55, thumb_spread_closed=0.45)
 #: A hook grip (fingers over an edge): little MCP flexion, strong PIP flexion (a hook
 #: grip's fingers are bent about 90 degrees at the PIP, 45-60 at the DIP).
@@ -407,10 +407,10 @@ class DragBasketHuman(HumanStrategy):
     task_name = "drag_basket"
     hand_point = "hook"
     flexion = HOOK
-    description = ("fingers hooked over the middle of the basket's right wall, on its inner face 2 cm below "
-                   "the rim, palm over the rim, pulling the basket 20 cm to the right on the table, then "
-                   "opening the hook and lifting away")
-    below_rim_m: ClassVar[float] = 0.02
+    description = ("fingers hooked over the middle of the basket's right wall from inside, the crook of the "
+                   "fingers on the rim's inner edge, palm over the rim, pulling the basket 20 cm to the right "
+                   "on the table, then opening the hook and lifting away")
+    below_rim_m: ClassVar[float] = 0.0
     drag_m: ClassVar[float] = 0.20
     tilt_rad: ClassVar[float] = float(np.radians(35.0))
 
@@ -458,36 +458,6 @@ class WipeTableHuman(HumanStrategy):
         b.place(R, contact + self.stroke_m * right + 0.10 * up, 0.3, 0.5, contact=False)
 
 
-class IronRightHuman(HumanStrategy):
-    """A whole-hand grip around the iron's handle, sliding it onto the curtain."""
-
-    task_name = "iron_right"
-    hand_point = "power"
-    flexion = POWER
-    description = ("whole-hand grip around the iron's handle from above (palm on it, thumb toward the iron's "
-                   "tip, fingers wrapped around), sliding the iron on the table onto the curtain's centre, "
-                   "then opening the hand and lifting")
-    closure: ClassVar[float] = 0.75
-
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
-        g = task.geometry
-        pose = env.body_pose("iron")
-        rot = pose[:3, :3]
-        grip = _world(pose, np.array([0.0, 0.0, g.base[2] + 0.5 * g.handle[2]]))
-        down = np.array([0.0, 0.0, -1.0])
-        # Palm down, ulnar axis along the handle toward the iron's heel (thumb to its tip).
-        ulnar = -rot[:, 0]
-        R = np.column_stack([np.cross(ulnar, down), ulnar, down])
-        shift = np.zeros(3)
-        shift[:2] = task.goal_position(env)[:2] - pose[:2, 3]
-        b.place(R, grip + 0.08 * -down, 0.2, 0.5, contact=False)
-        b.place(R, grip, 0.2, APPROACH_S)
-        b.hold(self.closure, FINGER_MOTION_S)
-        b.place(R, grip + shift, self.closure, 0.5)
-        b.hold(0.2, FINGER_MOTION_S)
-        b.place(R, grip + shift + 0.10 * -down, 0.3, 0.5, contact=False)
-
-
 class PickBearHuman(HumanStrategy):
     """A whole-hand grasp around the doll's neck from the front, lifting it."""
 
@@ -516,7 +486,7 @@ class PickBearHuman(HumanStrategy):
 
 
 class _PickPlaceHuman(HumanStrategy):
-    """Shared by the pinch-carry-place tasks: pinch, lift, carry, lower, release."""
+    """Shared by the pinch tasks: pinch, lift, carry, lower (or slide), release."""
 
     hand_point = "pinch"
     flexion = PINCH
@@ -524,9 +494,12 @@ class _PickPlaceHuman(HumanStrategy):
     release_gap_m: ClassVar[float] = 0.005
 
     def pinch(self, b: _Builder, grasp: np.ndarray, closing: np.ndarray, approach: np.ndarray, width: float,
-              carry: np.ndarray, place_drop: float) -> None:
+              carry: np.ndarray, place_drop: float = 0.0, lift: float | None = None) -> None:
         """Pinch at `grasp` across `closing` (thumb -> index), the wrist back along
-        `approach`; lift, move by `carry` (xy), lower by `place_drop`, release, retreat."""
+        `approach`; lift by `lift` (default `lift_m`; 0 slides the object on the table),
+        move by `carry` (xy), lower by `place_drop` relative to where it was lifted from,
+        release, retreat."""
+        lift_m = self.lift_m if lift is None else lift
         c = pinch_closure(b.shape, b.flexion, width)
         kp = palm_frame_keypoints(c, b.shape, b.flexion)
         R = align(kp[8] - kp[4], closing, HAND_POINTS["pinch"](kp) - kp[0], approach)
@@ -535,11 +508,15 @@ class _PickPlaceHuman(HumanStrategy):
         b.place(R, grasp + 0.10 * up, open_c, 0.5, contact=False)
         b.place(R, grasp, open_c, APPROACH_S)
         b.hold(c, FINGER_MOTION_S)
-        lifted = grasp + self.lift_m * up
-        b.place(R, lifted, c, 0.5)
-        b.place(R, lifted + carry, c, 0.5)
-        placed = lifted + carry - (self.lift_m - place_drop) * up
-        b.place(R, placed, c, APPROACH_S)
+        if lift_m > 0:
+            lifted = grasp + lift_m * up
+            b.place(R, lifted, c, 0.5)
+            b.place(R, lifted + carry, c, 0.5)
+            placed = lifted + carry - (lift_m - place_drop) * up
+            b.place(R, placed, c, APPROACH_S)
+        else:
+            placed = grasp + carry + place_drop * up
+            b.place(R, placed, c, 0.5)
         b.hold(open_c, FINGER_MOTION_S)
         b.place(R, placed + 0.10 * up, 0.3, 0.5, contact=False)
 
@@ -588,6 +565,28 @@ class BananaOnPlateHuman(_PickPlaceHuman):
         carry[:2] = plate[:2] - pose[:2, 3]
         drop = plate[2] - pose[2, 3] + self.release_gap_m
         self.pinch(b, centre, closing, approach, 2 * r, carry, drop)
+
+
+class IronRightHuman(_PickPlaceHuman):
+    """A thumb-fingers clamp on the sides of the iron's handle, sliding it onto the
+    curtain on the table."""
+
+    task_name = "iron_right"
+    description = ("thumb on one side of the iron's handle and the fingers on the other (the handle is a "
+                   "closed block: nothing to reach under), at 60 % of its height, the wrist above and behind "
+                   "(30 deg from vertical); sliding the iron on the table onto the curtain's centre, then "
+                   "letting go and lifting")
+    tilt_rad: ClassVar[float] = float(np.radians(30.0))
+    grip_height: ClassVar[float] = 0.6
+
+    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+        g = task.geometry
+        pose = env.body_pose("iron")
+        grip = _world(pose, np.array([0.0, 0.0, g.base[2] + self.grip_height * g.handle[2]]))
+        approach = np.array([np.sin(self.tilt_rad), 0.0, -np.cos(self.tilt_rad)])
+        shift = np.zeros(3)
+        shift[:2] = task.goal_position(env)[:2] - pose[:2, 3]
+        self.pinch(b, grip, pose[:3, 1], approach, g.handle[1], shift, lift=0.0)
 
 
 def _arc(start: float, end: float) -> list[float]:
