@@ -41,6 +41,7 @@ import pinocchio as pin
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.demo import RobotDemo
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.hand.chains import CHAINS
 from demodiffusion_core.logs.mcap_io import (
     McapContents,
     McapLogError,
@@ -54,10 +55,9 @@ from demodiffusion_core.logs.mcap_io import (
     vector3,
 )
 from demodiffusion_core.robot.actions import DROID_RATE_HZ, integrate
-from demodiffusion_core.robot.interface import EnvObservation
+from demodiffusion_core.robot.interface import POLICY_CAMERAS, EnvObservation
 from demodiffusion_core.robot.model import FINGER_JOINTS, PandaModel
 from demodiffusion_core.rollout import METHODS, Episode, ExecutorConfig, ReplanRecord
-from demodiffusion_core.sim.hand_model import CHAINS
 from demodiffusion_core.types import NUM_KEYPOINTS, ActionChunk, HandTrajectory
 
 LOG_FILE_NAME = "rollout.mcap"
@@ -303,8 +303,6 @@ class RolloutLogger:
                 raise ValidationError("image_every > 0 needs an env whose robot can render (env.robot.render); "
                                       "pass image_every=0 for a robot without cameras")
             if self.images.cameras is None:
-                from demodiffusion_core.sim.scene import POLICY_CAMERAS
-
                 self.images = ImageSettings(image_every, self.images.width, self.images.height, jpeg_quality, POLICY_CAMERAS)
         self.metadata = metadata
         self.model = model or PandaModel()

@@ -1,14 +1,22 @@
 """The robot interface the closed-loop executor talks to.
 
-The MuJoCo `TaskEnv` implements it today; a real robot must fit behind the same
-methods. Whatever the policy outputs, the implementation enforces the joint position,
-joint velocity and workspace limits (see `sim.robot.SimRobot.step`).
+Two environments implement it: the MuJoCo `sim.task.TaskEnv` and the real Franka
+`robot.franka.FrankaRobot`. Whatever the policy outputs, every action passes the one
+safety layer (`robot.safety.SafetyLayer`: joint position, velocity, acceleration,
+workspace and TCP-speed limits, the e-stop, the watchdog) before it reaches either.
+
+`POLICY_CAMERAS` names the views a policy observes (DROID: one exterior camera and the
+wrist camera); the simulator's scene carries cameras of these names, and a real robot
+setup names its cameras the same way.
 """
 from __future__ import annotations
 
 from typing import Protocol
 
 import numpy as np
+
+#: Cameras the policy sees (DROID: one exterior view and the wrist view).
+POLICY_CAMERAS: tuple[str, ...] = ("exterior", "wrist")
 
 
 class RobotState(Protocol):
@@ -22,7 +30,8 @@ class RobotState(Protocol):
 
 
 class EnvObservation(Protocol):
-    """What the executor reads each step: `robot`, `object_state` (11,), `prompt`."""
+    """What the executor reads each step: `robot`, `object_state` (11,), `prompt`.
+    A real robot measures no object state: its `object_state` is NaN."""
 
     robot: RobotState
     object_state: np.ndarray
@@ -30,9 +39,10 @@ class EnvObservation(Protocol):
 
 
 class RobotEnvironment(Protocol):
-    """reset(q) puts the arm at q (7,) and returns the first observation; step(action)
-    applies one DROID action (8,) for one control period; success() reports the task
-    check (a real robot: the operator's verdict)."""
+    """reset(q) puts the arm at q (7,) and returns the first observation (a real robot
+    moves there slowly, once the operator confirmed it); step(action) applies one DROID
+    action (8,) for one control period; success() reports the task check (a real
+    robot: the operator's verdict)."""
 
     def reset(self, q: np.ndarray | None = None) -> EnvObservation: ...
 

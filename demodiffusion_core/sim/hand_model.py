@@ -23,7 +23,7 @@ Public API:
     palm_frame_keypoints(closure, shape, flexion) -> (21, 3) keypoints in the palm
         (anatomical) frame at a finger closure in [0, 1].
     CHAINS: keypoint indices of each finger's chain (wrist 0 to tip), FINGERS their
-        names.
+        names (defined in `demodiffusion_core.hand.chains`, re-exported here).
 
 Keypoint layout: 21 keypoints, 0 = wrist, then 4 per finger (thumb 1-4, index 5-8,
 middle 9-12, ring 13-16, pinky 17-20), from the base to the tip.
@@ -39,12 +39,9 @@ from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.hand.chains import CHAINS, FINGERS  # noqa: F401  (re-exported: the skeleton lives in hand/)
 from demodiffusion_core.retarget.gripper import finger_points, gripper_frames
 from demodiffusion_core.types import NUM_KEYPOINTS
-
-FINGERS = ("thumb", "index", "middle", "ring", "pinky")
-#: Keypoint indices of each finger's chain, from the wrist (0) to the tip.
-CHAINS = tuple((0, 4 * f + 1, 4 * f + 2, 4 * f + 3, 4 * f + 4) for f in range(5))
 
 # --------------------------------------------------------------------------- shape
 

@@ -45,6 +45,7 @@ from demodiffusion_core.robot.model import (  # noqa: E402
     panda_urdf_path,
     robots_share_dir,
 )
+from demodiffusion_core.robot.interface import POLICY_CAMERAS  # noqa: E402, F401  (re-exported: the scene's policy cameras)
 
 #: Names of the actuators the compiled model carries, in action order.
 ARM_ACTUATORS: tuple[str, ...] = tuple(f"{joint}_position" for joint in ARM_JOINTS)
@@ -55,8 +56,6 @@ PANDA_BODY_PREFIX = "panda_"
 TCP_SITE = "tcp"
 #: Body of the TCP frame, kept by importing with fusestatic="false".
 TCP_BODY = TCP_FRAME
-#: Cameras the policy sees (DROID: one exterior view and the wrist view).
-POLICY_CAMERAS: tuple[str, ...] = ("exterior", "wrist")
 #: Cameras around the workspace that record the human demonstration.
 CAPTURE_CAMERAS: tuple[str, ...] = (
     "capture_front_left",
