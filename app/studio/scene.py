@@ -213,6 +213,17 @@ class StudioScene:
         self.refined_points = segs
         self.redraws += 1
 
+    def clear_demo(self) -> None:
+        """Nothing selected: no paths, no hand, no TCP marker, no task objects."""
+        with self._lock, self._server.atomic():
+            for node in (self._retargeted, self._retargeted_closed):
+                node.visible = False
+            for node in self._task_nodes:
+                node.remove()
+            self._task_nodes = []
+        self.hide_refined()
+        self.set_track(None)
+
     def hide_refined(self) -> None:
         with self._lock:
             self._refined.visible = False

@@ -27,7 +27,10 @@ from app.studio.panels.rollouts import RolloutsPanel
 from app.studio.panels.teleop import EstopButton, TeleopPanel
 from app.studio.panels.timeline import TimelinePanel
 from app.studio.scene import StudioScene
+from app.studio.sync import StoreWatcher
 
+#: Hides viser's finished-upload toast (Mantine draws an icon only in that one).
+UPLOAD_TOAST_CSS = "<style>.mantine-Notification-root:has(.mantine-Notification-icon){display:none !important}</style>"
 #: The demo opened first when it exists: the authors' real "close the laptop" demo.
 PREFERRED_DEMO_SOURCE = "release-npy"
 
@@ -40,16 +43,21 @@ class StudioViewer:
         server: the viser server to build into.
         api_url: base URL of the REST API, for download links (None: links show the path).
         debounce_s: the s*/S preview's debounce window, seconds.
+        poll_s: how often the UI looks for demos and rollouts changed through the API, seconds.
     """
 
     def __init__(self, service: Any, server: viser.ViserServer, *, api_url: str | None = None,
-                 debounce_s: float = 0.06) -> None:
+                 debounce_s: float = 0.06, poll_s: float = 1.0) -> None:
         self.server = server
         server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(225, 70, 40))
         server.gui.main_panel.dock_right()
         server.gui.set_panel_label("DemoDiffusion Studio")
         server.initial_camera.position = (2.0, -0.45, 1.2)  # in front of the robot, between the capture cameras
         server.initial_camera.look_at = (0.4, 0.0, 0.1)
+        # One notification per action: viser's own "File uploaded successfully." toast
+        # (the only notification drawn with an icon) would sit beside the studio's
+        # verdict on the file (imported, or refused and why); hide it.
+        server.gui.add_html(UPLOAD_TOAST_CSS)
         self.scene = StudioScene(server)
         self.ctx = StudioContext(service=service, server=server, scene=self.scene, api_url=api_url)
         gui = server.gui
@@ -63,6 +71,7 @@ class StudioViewer:
         self.calibration = CalibrationPanel(self.ctx, gui)
         self.teleop = TeleopPanel(self.ctx, gui)
         self.episodes = EpisodesPanel(self.ctx, gui, self.timeline)
+        self.watcher = StoreWatcher(self.ctx, poll_s=poll_s)
         self.ctx.spawn("Open the studio", self._open_first_demo)
 
     # ------------------------------------------------------------------ facts
@@ -103,6 +112,7 @@ class StudioViewer:
     def close(self) -> None:
         """Stop playback, polling and the preview worker, then the viser server."""
         self.ctx.closed.set()
+        self.watcher.close()
         self.refine.close()
         with contextlib.redirect_stdout(sys.stderr):  # viser prints "Server stopped"
             self.server.stop()
@@ -134,7 +144,7 @@ class StudioViewer:
 
 
 def launch_viewer(service: Any, *, host: str = "127.0.0.1", port: int = 8080, api_url: str | None = None,
-                  debounce_s: float = 0.06) -> StudioViewer:
+                  debounce_s: float = 0.06, poll_s: float = 1.0) -> StudioViewer:
     """Start a viser server on host:port and build the studio over `service`.
 
     Args:
@@ -143,11 +153,12 @@ def launch_viewer(service: Any, *, host: str = "127.0.0.1", port: int = 8080, ap
         api_url: base URL of the REST API (e.g. "http://127.0.0.1:8000"), for the
             MCAP download links; None shows the route instead.
         debounce_s: the s*/S preview's debounce window, seconds.
+        poll_s: how often the UI looks for changes made through the API, seconds.
     """
     with contextlib.redirect_stdout(sys.stderr):  # viser prints its banner whatever `verbose` says
         server = viser.ViserServer(host=host, port=port, label="DemoDiffusion Studio", verbose=False)
     try:
-        return StudioViewer(service, server, api_url=api_url, debounce_s=debounce_s)
+        return StudioViewer(service, server, api_url=api_url, debounce_s=debounce_s, poll_s=poll_s)
     except BaseException:
         server.stop()
         raise

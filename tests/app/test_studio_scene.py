@@ -127,7 +127,7 @@ def test_backend_errors_become_notifications_and_the_ui_recovers(studio, monkeyp
     # a guarded GUI callback: a bad request is reported, never raised into viser
     guarded = viewer.ctx.guard("Delete demo", lambda event: service.delete_demo("demo-000000000000"))
     guarded(type("Event", (), {"client": None})())
-    assert viewer.errors[-1].startswith("Delete demo: NotFoundError")
+    assert viewer.errors[-1] == "Delete demo: demo 'demo-000000000000' does not exist"  # for a person: no class name
     assert service.get_demo(demo_id).id == demo_id  # nothing stored was touched
 
 
@@ -243,7 +243,7 @@ def test_recording_from_cameras_without_cameras_says_so(studio, monkeypatch) -> 
     click = viewer.ctx.guard("Record from cameras", viewer.demo._record_from_cameras)
     assert not service.list_rigs()
     click(event)
-    assert viewer.errors[-1].startswith("Record from cameras: ValidationError: no rig stored")
+    assert viewer.errors[-1].startswith("Record from cameras: no rig stored")
     service.add_rig(json.dumps(simulated_capture_rig().to_dict()).encode(), "sim rig")
     viewer.demo.refresh_rigs()
     click(event)

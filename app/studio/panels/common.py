@@ -26,10 +26,19 @@ _log = logging.getLogger("app.studio")
 FINAL_STATES = ("succeeded", "failed", "cancelled")
 
 
+def is_user_error(exc: BaseException) -> bool:
+    """Bad input or a refused request (the person can fix it), not a bug."""
+    from demodiffusion_core.errors import DemoDiffusionError
+    from server.errors import ServiceError
+
+    return isinstance(exc, (DemoDiffusionError, ServiceError, JobFailed))
+
+
 def describe_error(exc: BaseException) -> str:
-    """One line for the user: the error type and its message."""
+    """One line for the user: the message of a user error as it is (it says what was
+    wrong and what was expected); for anything else the error type too (a bug)."""
     text = str(exc).strip() or repr(exc)
-    return f"{type(exc).__name__}: {text}"
+    return text if is_user_error(exc) else f"{type(exc).__name__}: {text}"
 
 
 @dataclass
@@ -93,7 +102,10 @@ class StudioContext:
         """Make an error visible: a red notification, the log, and `errors` (for tests)."""
         message = describe_error(exc)
         self.errors.append(f"{what}: {message}")
-        _log.warning("%s failed: %s\n%s", what, message, "".join(traceback.format_exception(exc)))
+        if is_user_error(exc):  # one line: the person's input, not our code, was wrong
+            _log.info("%s refused: %s", what, message)
+        else:
+            _log.warning("%s failed: %s\n%s", what, message, "".join(traceback.format_exception(exc)))
         self.notify(client, f"{what} failed", message, color="red", seconds=12.0)
 
     def guard(self, what: str, fn: Callable[..., None]) -> Callable[..., None]:
@@ -157,21 +169,30 @@ class StudioContext:
             self.closed.wait(poll_s)
 
 
-def job_failed(job: Any) -> RuntimeError:
+class JobFailed(RuntimeError):
+    """A background job (a recording, a rollout) did not succeed; its text is the job's error."""
+
+
+def job_failed(job: Any) -> JobFailed:
     """The error to report for a job that did not succeed."""
     detail = job.error or job.message or "no detail given"
-    return RuntimeError(f"job {job.id} ({job.kind}) {job.state}: {detail}")
+    return JobFailed(f"{detail} (job {job.id}, {job.kind}, {job.state})")
 
 
 class IdDropdown:
     """A dropdown whose options are labels of stored records, keyed by their ids.
 
+    The placeholder is always the first option. When the picked record disappears (or
+    none was picked) the dropdown shows the first record (`pick_first`, quietly), or the
+    placeholder (`pick_first=False`: nothing is picked until the user picks).
     `refresh(pairs)` replaces the options without firing the change callback;
     `on_pick(callback)` gets the picked id (never the placeholder).
     """
 
-    def __init__(self, gui: viser.GuiApi, label: str, placeholder: str, hint: str | None = None) -> None:
+    def __init__(self, gui: viser.GuiApi, label: str, placeholder: str, hint: str | None = None, *,
+                 pick_first: bool = True) -> None:
         self._placeholder = placeholder
+        self._pick_first = pick_first
         self._ids: dict[str, str] = {}
         self._quiet = False
         self._callbacks: list[Callable[[viser.GuiEvent, str], None]] = []
@@ -192,15 +213,21 @@ class IdDropdown:
         """Set the options to `pairs` of (id, label); keep or set the selected id quietly."""
         keep = select or self.selected_id
         self._ids = {label: rid for rid, label in pairs}
-        options = tuple(self._ids) or (self._placeholder,)
+        if self._pick_first and pairs and (keep is None or self.label_of(keep) is None):
+            keep = pairs[0][0]
+        options = (self._placeholder,) + tuple(self._ids)
         self._quiet = True
         try:
             self.handle.options = options
             wanted = self.label_of(keep) if keep else None
-            if wanted is not None:
-                self.handle.value = wanted
+            self.handle.value = wanted if wanted is not None else self._placeholder
         finally:
             self._quiet = False
+
+    @property
+    def ids(self) -> list[str]:
+        """The ids offered, in order."""
+        return list(self._ids.values())
 
     def select(self, record_id: str) -> None:
         """Pick `record_id` as if the user did (fires the callbacks)."""

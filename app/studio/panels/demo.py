@@ -93,9 +93,9 @@ class DemoPanel:
         self.ctx = ctx
         tasks = [t.name for t in ctx.service.tasks()]
         with gui.add_folder("Demo"):
-            self.picker = IdDropdown(gui, "Demo", "(no demos yet)", hint="the demonstration to inspect and execute")
+            self.picker = IdDropdown(gui, "Demo", "(pick a demo)", hint="the demonstration to inspect and execute",
+                                     pick_first=False)
             self.info = gui.add_markdown("Pick a demo, or record one below.")
-            refresh = gui.add_button("Refresh list", icon=viser.Icon.REFRESH)
             self.delete = gui.add_button("Delete demo", color="red", icon=viser.Icon.TRASH,
                                          hint="removes the demo; its rollouts keep their logs")
             with gui.add_folder("Record (simulated capture rig)", expand_by_default=True):
@@ -123,7 +123,6 @@ class DemoPanel:
                 self.upload_videos = gui.add_upload_button("Upload videos (.zip)", icon=viser.Icon.UPLOAD,
                                                            hint="a .zip of <camera>.mp4, one per rig camera")
         self.picker.on_pick(ctx.guard("Open demo", lambda event, demo_id: show_demo(ctx, demo_id)))
-        refresh.on_click(ctx.guard("Refresh demos", lambda e: self.refresh()))
         self.delete.on_click(ctx.guard("Delete demo", self._delete))
         self.record.on_click(ctx.guard("Record demo", self._record))
         self.record_cameras.on_click(ctx.guard("Record from cameras", self._record_from_cameras))
@@ -132,6 +131,7 @@ class DemoPanel:
         ctx.on("demos", self.refresh)
         ctx.on("rigs", self.refresh_rigs)
         ctx.on("demo", lambda data: setattr(self.info, "content", demo_summary(data.info)))
+        ctx.on("deselected", self._deselected)
 
     # ------------------------------------------------------------------ actions
 
@@ -159,8 +159,14 @@ class DemoPanel:
             if self.ctx.selection.demo_id == demo_id:
                 self.ctx.selection.demo_id = self.ctx.selection.demo = None
         self.refresh()
-        if self.picker.selected_id is not None:
-            self.picker.select(self.picker.selected_id)
+        if self.picker.selected_id is None and self.picker.ids:
+            self.picker.select(self.picker.ids[-1])  # move on to the newest demo left
+
+    def _deselected(self, demo_id: str) -> None:
+        """The demo on screen was deleted elsewhere: clear the scene, say so."""
+        self.ctx.scene.clear_demo()
+        self.info.content = (f"**No demo selected**: demo `{demo_id}` was deleted (through the API or another window). "
+                             "Pick another demo.")
 
     def _record(self, event: viser.GuiEvent) -> None:
         task, seed = self.record_task.value, int(self.record_seed.value)

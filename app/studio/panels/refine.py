@@ -67,6 +67,7 @@ class RefinePanel:
         self.seed.on_update(ctx.guard("Change seed", self._changed))
         self.apply.on_click(ctx.guard("Apply edits", self._apply_edits))
         ctx.on("demo", self._demo_loaded)
+        ctx.on("deselected", lambda demo_id: setattr(self.status, "content", "Pick a demo to see its refined path."))
 
     # ------------------------------------------------------------------ values
 

@@ -47,17 +47,16 @@ class RolloutsPanel:
             self.picker = IdDropdown(gui, "Rollout", "(no rollouts yet)")
             self.info = gui.add_markdown("")
             self.replay = gui.add_button("Replay on the timeline", icon=viser.Icon.PLAYER_TRACK_NEXT)
-            refresh = gui.add_button("Refresh list", icon=viser.Icon.REFRESH)
         self.picker.on_pick(ctx.guard("Show rollout", lambda event, rid: self._describe(rid)))
         self.replay.on_click(ctx.guard("Replay rollout", lambda event: self.replay_selected()))
-        refresh.on_click(ctx.guard("Refresh rollouts", lambda event: self.refresh()))
         ctx.on("rollouts", self.refresh)
         ctx.on("replay", self.replay_rollout)
 
     def refresh(self) -> None:
         rollouts = self.ctx.service.list_rollouts()
         rollouts.sort(key=lambda r: r.created_at, reverse=True)
-        self.picker.refresh([(r.id, rollout_label(r)) for r in rollouts], self.ctx.selection.rollout_id)
+        self.picker.refresh([(r.id, rollout_label(r)) for r in rollouts],
+                            self.picker.selected_id or self.ctx.selection.rollout_id)
         if self.picker.selected_id is not None:
             self._describe(self.picker.selected_id)
 

@@ -35,6 +35,7 @@ class TimelinePanel:
         self.time.on_update(ctx.guard("Move in time", self._moved))
         self.play.on_click(ctx.guard("Play", self._toggle))
         ctx.on("demo", lambda data: self.show(ctx.scene.track))
+        ctx.on("deselected", lambda demo_id: self.show(None))
         self._thread = threading.Thread(target=self._run, name="studio-playback", daemon=True)
         self._thread.start()
 

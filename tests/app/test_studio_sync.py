@@ -1,0 +1,65 @@
+"""The studio follows the store without a refresh button: demos and rollouts made or
+deleted through the service (as the REST API does) reach the panels, and a selected demo
+that disappears is deselected with a notice."""
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from app.studio import launch_viewer
+from tests.app.studio_support import studio_service
+
+
+def wait_for(condition, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def synced(tmp_path_factory, real_demo_path):
+    service, demo_id = studio_service(tmp_path_factory.mktemp("sync"), real_demo_path)
+    viewer = launch_viewer(service, port=0, poll_s=0.2)
+    wait_for(lambda: viewer.ctx.selection.demo_id is not None, 30, "the first demo to open")
+    assert viewer.wait_idle(60)
+    yield viewer, service, demo_id
+    viewer.close()
+    service.close()
+
+
+def test_a_demo_added_elsewhere_appears(synced, real_demo_path) -> None:
+    viewer, service, _ = synced
+    info = service.import_demo(real_demo_path.read_bytes(), "other.npy", "close_laptop", name="added through the API")
+    wait_for(lambda: info.id in viewer.demo.picker.ids, 10, "the new demo in the Demo dropdown")
+    assert viewer.ctx.selection.demo_id != info.id  # listed, not forced on the user
+
+
+def test_the_selected_demo_deleted_elsewhere_is_deselected(synced, real_demo_path) -> None:
+    viewer, service, _ = synced
+    info = service.import_demo(real_demo_path.read_bytes(), "doomed.npy", "close_laptop", name="doomed")
+    viewer.pick_demo(info.id)
+    assert viewer.wait_idle(60)
+    assert viewer.scene.track is not None
+    service.delete_demo(info.id)
+    wait_for(lambda: viewer.ctx.selection.demo_id is None, 10, "the deleted demo to be deselected")
+    assert viewer.watcher.deselected[-1] == info.id
+    assert viewer.demo.picker.selected_id is None and info.id not in viewer.demo.picker.ids
+    assert viewer.demo.picker.handle.value == "(pick a demo)"
+    assert "No demo selected" in viewer.demo.info.content and info.id in viewer.demo.info.content
+    assert viewer.scene.track is None and viewer.timeline.play.disabled
+    assert not viewer.errors, viewer.errors
+
+
+def test_a_rollout_started_elsewhere_appears_with_its_state(synced) -> None:
+    from server.schemas import RolloutRequest
+
+    viewer, service, demo_id = synced
+    job, rollout_id = service.start_rollout(RolloutRequest(demo_id=demo_id, method="kinematic"))
+    assert service.wait_job(job.id, timeout=180).state == "succeeded"
+    wait_for(lambda: rollout_id in viewer.rollouts.picker.ids, 10, "the rollout in the Rollouts dropdown")
+    wait_for(lambda: (viewer.rollouts.picker.label_of(rollout_id) or "").split(" · ")[-1].startswith(("ok", "fail")),
+             10, "its outcome in the label")
