@@ -164,6 +164,21 @@ def test_family_is_deterministic_from_its_seed():
     assert fingerprint(only) == [f for f in fingerprint(training_family(2, 5)) if f[0].startswith("wipe_")]
 
 
+def test_every_object_kind_appears():
+    from demodiffusion_core.sim.skills import blocks, hinged, moving, placing
+
+    kinds = {"close_lid": hinged.LID_KINDS, "close_door": hinged.DOOR_KINDS, "drag": moving.CONTAINER_KINDS,
+             "wipe": moving.WIPER_KINDS, "place": placing.VESSEL_KINDS, "pick": blocks.PICK_KINDS,
+             "push": blocks.PUSH_KINDS}
+    assert set(kinds) == set(SKILL_SAMPLERS)
+    family = training_family(4, 9)
+    for skill, names in kinds.items():
+        seen = {t.name.split("_")[1] for t in family if t.skill == skill}
+        assert seen == set(names), skill
+    targets = {t.name.split("_on_")[1].rsplit("_", 1)[0] for t in family if t.skill == "place"}
+    assert targets == set(placing.TARGET_KINDS)
+
+
 @pytest.mark.parametrize("bad", [0, -1, True, 1.5])
 def test_bad_arguments_are_refused(bad):
     with pytest.raises(ValidationError, match="variants_per_skill"):

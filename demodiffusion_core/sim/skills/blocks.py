@@ -35,7 +35,7 @@ import numpy as np
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.distractors import sample_distractors
 from demodiffusion_core.sim.scene import SceneAddition, SceneConfig, add_free_box
-from demodiffusion_core.sim.skills.variant import COLOURS, DIRECTIONS, SkillVariant, pick
+from demodiffusion_core.sim.skills.variant import COLOURS, DIRECTIONS, SkillVariant, cycle, pick
 from demodiffusion_core.sim.task import Keyframe, Layout, Placement, Task, TaskEnv
 from demodiffusion_core.sim.tasks.common import (
     body_yaw,
@@ -312,7 +312,7 @@ def _colour_name(geometry: BlockGeometry) -> str:
 
 
 def sample_pick(rng: np.random.Generator, index: int) -> PickBlock:
-    obj = pick(rng, PICK_KINDS)
+    obj = cycle(PICK_KINDS, index)
     geometry = _block_geometry(rng, PICK_KINDS[obj])
     xy = (float(rng.uniform(0.42, 0.58)), float(rng.uniform(-0.18, 0.18)))
     prompt = pick(rng, PICK_PROMPTS).format(colour=_colour_name(geometry), obj=obj)
@@ -321,9 +321,9 @@ def sample_pick(rng: np.random.Generator, index: int) -> PickBlock:
 
 
 def sample_push(rng: np.random.Generator, index: int) -> PushBlock:
-    obj = pick(rng, PUSH_KINDS)
+    obj = cycle(PUSH_KINDS, index)
     geometry = _block_geometry(rng, PUSH_KINDS[obj])
-    direction = pick(rng, PUSH_WORDS)
+    direction = cycle(PUSH_WORDS, index)
     vec = np.asarray(DIRECTIONS[direction])
     distance = float(rng.uniform(0.12, 0.18))
     start = np.array([0.50, 0.0]) - vec[:2] * rng.uniform(0.04, 0.08) + rng.uniform(-0.03, 0.03, 2)

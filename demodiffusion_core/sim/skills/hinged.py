@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from demodiffusion_core.sim.skills.variant import COLOURS, SkillVariant, pick
+from demodiffusion_core.sim.skills.variant import COLOURS, SkillVariant, cycle, pick
 from demodiffusion_core.sim.tasks.close_laptop import CloseLaptop, LaptopGeometry
 from demodiffusion_core.sim.tasks.close_microwave import CloseMicrowave, MicrowaveGeometry
 
@@ -65,7 +65,7 @@ class CloseLid(SkillVariant, CloseLaptop):
 
 
 def sample_close_lid(rng: np.random.Generator, index: int) -> CloseLid:
-    obj = pick(rng, LID_KINDS)
+    obj = cycle(LID_KINDS, index)
     (d0, d1), (w0, w1), (h0, h1) = LID_KINDS[obj]
     depth, width, height = rng.uniform(d0, d1), rng.uniform(w0, w1), rng.uniform(h0, h1)
     lid_length = depth * rng.uniform(0.93, 1.0)
@@ -111,12 +111,12 @@ class CloseDoor(SkillVariant, CloseMicrowave):
 
 
 def sample_close_door(rng: np.random.Generator, index: int) -> CloseDoor:
-    obj = pick(rng, DOOR_KINDS)
+    obj = cycle(DOOR_KINDS, index)
     (d0, d1), (w0, w1), (h0, h1), (p0, p1) = DOOR_KINDS[obj]
     depth, width, height, strip = rng.uniform(d0, d1), rng.uniform(w0, w1), rng.uniform(h0, h1), rng.uniform(p0, p1)
     door_height = height - 0.01
     colour = pick(rng, COLOURS)
-    side = pick(rng, (1.0, -1.0))  # hinge on the body's left (+1, as the microwave) or right edge
+    side = cycle((1.0, -1.0), index // len(DOOR_KINDS))  # hinge on the body's left (+1, as the microwave) or right
     thickness = rng.uniform(0.014, 0.022)
     geometry = MicrowaveGeometry(
         body_size=(depth, width, height), panel_width=strip, door_thickness=thickness,

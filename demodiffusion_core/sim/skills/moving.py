@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from demodiffusion_core.sim.skills.variant import COLOURS, DIRECTIONS, SkillVariant, pick
+from demodiffusion_core.sim.skills.variant import COLOURS, DIRECTIONS, SkillVariant, cycle, pick
 from demodiffusion_core.sim.tasks.drag_basket import BasketGeometry, DragBasket
 from demodiffusion_core.sim.tasks.wipe_table import TissueGeometry, WipeTable
 
@@ -66,7 +66,7 @@ class DragContainer(SkillVariant, DragBasket):
 
 
 def sample_drag(rng: np.random.Generator, index: int) -> DragContainer:
-    obj = pick(rng, CONTAINER_KINDS)
+    obj = cycle(CONTAINER_KINDS, index)
     (l0, l1), (w0, w1), (h0, h1), (m0, m1) = CONTAINER_KINDS[obj]
     height = rng.uniform(h0, h1)
     plate = 0.008
@@ -76,7 +76,7 @@ def sample_drag(rng: np.random.Generator, index: int) -> DragContainer:
         plate=plate, mass=rng.uniform(m0, m1), plate_friction=(rng.uniform(0.35, 0.6), 0.005, 0.0001),
         grip_depth=min(0.019, 0.5 * (height - plate) + 0.004), rgba=COLOURS[colour],
     )
-    direction = pick(rng, DRAG_WORDS)
+    direction = cycle(DRAG_WORDS, index)
     vec = DIRECTIONS[direction]
     start = np.array([0.51, 0.0]) - np.asarray(vec[:2]) * rng.uniform(0.04, 0.10) + rng.uniform(-0.04, 0.04, 2)
     xy = (float(start[0]), float(start[1]))
@@ -106,12 +106,12 @@ class WipeWith(SkillVariant, WipeTable):
 
 
 def sample_wipe(rng: np.random.Generator, index: int) -> WipeWith:
-    obj = pick(rng, WIPER_KINDS)
+    obj = cycle(WIPER_KINDS, index)
     (l0, l1), (w0, w1), (t0, t1), (m0, m1) = WIPER_KINDS[obj]
     colour = pick(rng, COLOURS)
     geometry = TissueGeometry(size=(rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(t0, t1)),
                               mass=rng.uniform(m0, m1), rgba=COLOURS[colour])
-    direction = pick(rng, DIRECTIONS)
+    direction = cycle(DIRECTIONS, index + index // len(WIPER_KINDS))
     vec = np.asarray(DIRECTIONS[direction])
     length = rng.uniform(0.15, 0.20)
     start = np.array([0.50, 0.0]) - vec[:2] * rng.uniform(0.05, 0.09) + rng.uniform(-0.03, 0.03, 2)

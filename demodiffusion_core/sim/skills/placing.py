@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from demodiffusion_core.sim.skills.variant import COLOURS, SkillVariant, pick
+from demodiffusion_core.sim.skills.variant import COLOURS, SkillVariant, cycle, pick
 from demodiffusion_core.sim.tasks.bowl_on_stove import BowlGeometry, BowlOnStove, StoveGeometry
 
 #: Vessels: name -> ((outer radius), (height), (mass)) ranges, metres and kg.
@@ -52,14 +52,14 @@ class PlaceVessel(SkillVariant, BowlOnStove):
 
 
 def sample_place(rng: np.random.Generator, index: int) -> PlaceVessel:
-    obj, target = pick(rng, VESSEL_KINDS), pick(rng, TARGET_KINDS)
+    obj, target = cycle(VESSEL_KINDS, index), cycle(TARGET_KINDS, index + index // len(VESSEL_KINDS))
     (r0, r1), (h0, h1), (m0, m1) = VESSEL_KINDS[obj]
     colour, target_colour = pick(rng, COLOURS), pick(rng, COLOURS)
     vessel = BowlGeometry(radius=rng.uniform(r0, r1), wall=rng.uniform(0.006, 0.009), height=rng.uniform(h0, h1),
                           mass=rng.uniform(m0, m1), rgba=COLOURS[colour])
     sizes = TARGET_KINDS[target]
     pad = StoveGeometry(size=tuple(float(rng.uniform(*s)) for s in sizes), rgba=COLOURS[target_colour])
-    side = pick(rng, (-1.0, 1.0))  # target on the robot's right (-y) or left (+y)
+    side = cycle((-1.0, 1.0), index)  # target on the robot's right (-y) or left (+y)
     nominal_vessel = (float(rng.uniform(0.48, 0.56)), float(-side * rng.uniform(0.06, 0.12)))
     nominal_target = (float(rng.uniform(0.46, 0.54)), float(side * rng.uniform(0.18, 0.24)))
     prompt = pick(rng, PLACE_PROMPTS).format(colour=colour, obj=obj, target=target, target_colour=target_colour)

@@ -74,6 +74,13 @@ def pick(rng: np.random.Generator, options):
     return options[int(rng.integers(len(options)))]
 
 
+def cycle(options, index: int):
+    """Element `index` modulo the length of a sequence (or of a dict's keys): the
+    samplers cycle object kinds and directions so that every kind appears."""
+    options = list(options)
+    return options[index % len(options)]
+
+
 class SkillVariant:
     """Mixin for a variant of a paper task's class: identity and the held-out check.
 
