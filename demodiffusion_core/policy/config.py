@@ -29,11 +29,16 @@ class PolicyConfig:
         obs_dim: per-step observation vector size (see `policy.features`).
         action_normalization: how the action range mapped onto [-1, 1] is chosen:
             "minmax", "quantile" (1st..99th percentile) or "std" (mean +- one
-            standard deviation); see `policy.normalizer`.
+            standard deviation); see `policy.normalizer`. "std" by default: it was
+            the largest measured lever on refinement fidelity (`bench fidelity`,
+            README "Refinement fidelity"): with min-max the dataset's velocity-limit
+            extremes set a scale 7-17x the actions' spread, so a low noise level
+            already buried a demonstration's chunk.
         prediction: what the DDIM network predicts: "epsilon" (the noise) or
             "sample" (the clean chunk x0). Flow matching always predicts eps - a.
         clip_sample: DDIM clamps its x0 estimate to [-clip_sample, clip_sample]
-            (normalized units) at every step.
+            (normalized units) at every step: 5 standard deviations by default
+            (with min-max normalization, 1 was the data's whole range).
         down_dims: channel widths of the U-Net levels.
         kernel_size: 1-D convolution kernel.
         n_groups: GroupNorm groups.
@@ -54,9 +59,9 @@ class PolicyConfig:
     n_obs_steps: int = 2
     action_dim: int = 8
     obs_dim: int = 28
-    action_normalization: str = "minmax"
+    action_normalization: str = "std"
     prediction: str = "epsilon"
-    clip_sample: float = 1.0
+    clip_sample: float = 5.0
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 3
     n_groups: int = 8
@@ -115,6 +120,11 @@ CONFIGS: dict[str, PolicyConfig] = {
                               text_dim=8, kernel_size=3, train_steps=60, warmup_steps=5, batch_size=32,
                               inference_steps=10, train_timesteps=50, log_every=10, learning_rate=2e-3,
                               ema_decay=0.9),
+    # DDIM predicting the clean chunk (x0) instead of the noise: the prediction-target lever.
+    "tiny-sample": PolicyConfig(name="tiny-sample", prediction="sample", down_dims=(16, 32), n_groups=4,
+                                step_embed_dim=16, text_dim=8, kernel_size=3, train_steps=60, warmup_steps=5,
+                                batch_size=32, inference_steps=10, train_timesteps=50, log_every=10,
+                                learning_rate=2e-3, ema_decay=0.9),
     # The bundled policy: 3.1M parameters, 6000 steps at batch 128: 30-60 minutes on 2 cores.
     "default": PolicyConfig(name="default"),
     "default-flow": PolicyConfig(name="default-flow", objective="flow"),

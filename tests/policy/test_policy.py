@@ -13,7 +13,7 @@ from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.train import train
 
 
-@pytest.fixture(scope="module", params=["tiny", "tiny-flow"])
+@pytest.fixture(scope="module", params=["tiny", "tiny-flow", "tiny-sample"])
 def trained(request, toy_dataset, encoder, tmp_path_factory):
     out = tmp_path_factory.mktemp("ckpt") / f"{request.param}.ckpt"
     config = get_config(request.param).with_(train_steps=150)
@@ -150,3 +150,62 @@ def test_bad_checkpoint_and_dataset(tmp_path) -> None:
         load_windows(tmp_path, 10, 2)
     with pytest.raises(ValidationError, match="unknown"):
         get_config("huge")
+
+
+@pytest.mark.parametrize("mode", ["minmax", "quantile", "std"])
+def test_normalizer_modes_against_numpy(mode) -> None:
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.normal(0.1, 0.2, (2000, 3)), [[2.6, -2.6, 2.6]]])  # one extreme sample
+    n = Normalizer.fit(x, mode)
+    if mode == "minmax":
+        lo, hi = x.min(0), x.max(0)
+    elif mode == "quantile":
+        lo, hi = np.quantile(x, [0.01, 0.99], axis=0)
+    else:
+        lo, hi = x.mean(0) - x.std(0), x.mean(0) + x.std(0)
+    np.testing.assert_allclose(n.center, (lo + hi) / 2)
+    np.testing.assert_allclose(n.half_range, (hi - lo) / 2)
+    np.testing.assert_allclose(n.denormalize(n.normalize(x)), x, atol=1e-12)
+    if mode != "minmax":  # the extreme sample no longer sets the scale
+        assert np.all(n.half_range < 1.0) and Normalizer.fit(x).half_range.min() > 1.5
+    with pytest.raises(ValidationError, match="normalization mode"):
+        Normalizer.fit(x, "robust")
+
+
+def test_checkpoints_without_the_new_fields_load_with_their_legacy_recipe() -> None:
+    from demodiffusion_core.policy.config import PolicyConfig
+
+    legacy = {k: v for k, v in get_config("default").to_dict().items()
+              if k not in ("action_normalization", "prediction", "clip_sample")}
+    c = PolicyConfig.from_dict(legacy)
+    assert (c.action_normalization, c.prediction, c.clip_sample) == ("minmax", "epsilon", 1.0)
+    d = get_config("default")
+    assert (d.action_normalization, d.prediction, d.clip_sample) == ("std", "epsilon", 5.0)
+    with pytest.raises(ValidationError, match="prediction"):
+        d.with_(prediction="v")
+
+
+def test_fine_tuning_keeps_the_checkpoint_and_adds_new_prompts(trained, toy_dataset, encoder, tmp_path) -> None:
+    import json
+
+    _, base, _, ckpt = trained
+    # the same episodes under a new prompt: a "new task" for the checkpoint
+    data = tmp_path / "new"
+    (data / "episodes").mkdir(parents=True)
+    manifest = json.loads((toy_dataset / "manifest.json").read_text())
+    for e in manifest["episodes"][:2]:
+        with np.load(toy_dataset / e["file"]) as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays["prompt"] = np.str_("reach the new target")
+        np.savez(data / e["file"], **arrays)
+    manifest["episodes"] = manifest["episodes"][:2]
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    out = tmp_path / "tuned.ckpt"
+    result = train(get_config("tiny").with_(train_steps=5), data, out, encoder=encoder, init=ckpt)
+    tuned, meta = load_policy(out)
+    assert result.steps == 5 and meta["train"]["init"] == str(ckpt)
+    assert tuned.config.down_dims == base.config.down_dims and tuned.config.objective == base.config.objective
+    np.testing.assert_array_equal(tuned.action_normalizer.half_range, base.action_normalizer.half_range)
+    assert set(base.prompt_embeddings) < set(tuned.prompt_embeddings)
+    assert "reach the new target" in tuned.prompt_embeddings
+    assert meta["train"]["training_tasks"] == ["toy"]
