@@ -194,6 +194,9 @@ class RolloutInfo(_Model):
     created_at: str
     mcap_bytes: int = 0
     error: str | None = None
+    outcome: Literal["success", "failure", "interrupted", "cancelled", "failed"] | None = Field(
+        default=None, description="how the task ended: success / failure (the episode ran to its end), interrupted "
+        "(the server stopped mid-run; steps and log are what was written), cancelled, failed (an error)")
 
 
 class Preview(_Model):

@@ -24,7 +24,7 @@ from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.capture.rig import CameraRig
 from demodiffusion_core.checks import check_positive, check_unit_interval
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
-from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.errors import DemoDiffusionError, ValidationError
 from demodiffusion_core.hand.io import load_npz, load_release_npy, save_npz
 from demodiffusion_core.hand.plausibility import check_demo, check_hand, check_keypoint_bytes, require_plausible
 from demodiffusion_core.policy.policy import DiffusionPolicy
@@ -38,6 +38,7 @@ from server.episodes import EpisodeStore
 from server.errors import Cancelled, NotFoundError, PayloadTooLargeError
 from server.jobs import JobContext, JobRunner
 from server.prefetch import PreviewPrefetcher
+from server.recovery import recover_rollout
 from server.robots import RobotRegistry, RobotSpec, check_rollout, session_environment
 from server.schemas import (
     DEFAULT_NOISE_LEVEL,
@@ -218,9 +219,8 @@ class StudioService:
         self.episodes.open()
         self._version = code_version()
         self.jobs.start()
-        for data in self.storage.unfinished("rollouts"):
-            self.storage.update("rollouts", data["id"], state="failed",
-                                error=f"interrupted: the server stopped while this rollout was {data['state']}")
+        for data in self.storage.unfinished("rollouts"):  # the record and the log agree again (server.recovery)
+            self.storage.update("rollouts", data["id"], **recover_rollout(self.storage, data))
         self._started = True
         if self.config.seed_examples and not (self.storage.data_dir / EXAMPLES_MARKER).exists():
             self.jobs.submit("seed-examples", self._seed_examples_job, message="creating the example demos")
@@ -816,8 +816,8 @@ class StudioService:
                 logger.finish(episode)
         except BaseException as exc:
             state = "cancelled" if isinstance(exc, Cancelled) else "failed"
-            self.storage.update("rollouts", rollout_id, state=state, steps=max(steps - 1, 0),
-                                error=None if state == "cancelled" else f"{type(exc).__name__}: {exc}",
+            self.storage.update("rollouts", rollout_id, state=state, steps=_logged_steps(mcap, max(steps - 1, 0)),
+                                outcome=state, error=None if state == "cancelled" else f"{type(exc).__name__}: {exc}",
                                 mcap_bytes=mcap.stat().st_size if mcap.exists() else 0)
             raise
         finally:
@@ -832,12 +832,14 @@ class StudioService:
                   "seed": config.seed, "policy_hash": digest, "demo_id": request.demo_id}
         write_json(folder / "result.json", result)
         self.storage.update("rollouts", rollout_id, state="succeeded", success=episode.success, steps=episode.steps,
+                            outcome="success" if episode.success else "failure",
                             seconds=episode.seconds, sim_steps_per_s=result["sim_steps_per_s"],
                             mcap_bytes=mcap.stat().st_size)
         return {"rollout_id": rollout_id} | result
 
     def list_rollouts(self) -> list[RolloutInfo]:
-        return [self._rollout_info(d) for d in self.storage.list("rollouts")]
+        """Every rollout, newest first."""
+        return [self._rollout_info(d) for d in self.storage.list("rollouts", newest_first=True)]
 
     def get_rollout(self, rollout_id: str) -> RolloutInfo:
         return self._rollout_info(self.storage.get("rollouts", rollout_id, "rollout"))
@@ -974,6 +976,16 @@ class StudioService:
 
         self.get_rig(rig_id)
         return load_rig(self.storage.folder("rigs", rig_id) / "rig.json")
+
+def _logged_steps(mcap: Path, fallback: int) -> int:
+    """Control steps the (closed) log of a stopped rollout holds, so record and file agree."""
+    from demodiffusion_core.logs.rollout_log import read_rollout_log
+
+    try:
+        return read_rollout_log(mcap).steps if mcap.exists() else 0
+    except DemoDiffusionError:
+        return fallback
+
 
 def _with_policy_path(config: ServiceConfig, path: Path) -> ServiceConfig:
     import dataclasses

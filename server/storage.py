@@ -183,11 +183,12 @@ class Storage:
         with self._lock:
             return self.db.execute(f"SELECT 1 FROM {table} WHERE id = ?", (item_id,)).fetchone() is not None
 
-    def list(self, table: str) -> list[dict]:
-        """Every row's data, oldest first."""
+    def list(self, table: str, *, newest_first: bool = False) -> list[dict]:
+        """Every row's data, oldest first (newest first if asked)."""
         assert table in TABLES
+        order = "DESC" if newest_first else "ASC"
         with self._lock:
-            rows = self.db.execute(f"SELECT data FROM {table} ORDER BY created_at, id").fetchall()
+            rows = self.db.execute(f"SELECT data FROM {table} ORDER BY created_at {order}, id {order}").fetchall()
         return [json.loads(r[0]) for r in rows]
 
     def delete(self, table: str, item_id: str) -> None:

@@ -523,3 +523,89 @@ def _decode(record: Message, channels: dict[int, Channel], schemas: dict[int, Sc
             raise McapLogError(f"{path}: message on {channel.topic!r} is not valid JSON ({exc})") from exc
     return McapMessage(channel.topic, schema.name if schema else "", record.log_time, record.publish_time,
                        record.sequence, payload)
+
+
+# ---------------------------------------------------------------------- recovery
+
+
+@dataclass(frozen=True)
+class RecoveryReport:
+    """What `recover_mcap` did.
+
+    Attributes:
+        path: the file.
+        recovered: it was rewritten (False: it was complete already, left as it was).
+        messages: messages kept.
+        bytes_before, bytes_after: file sizes.
+    """
+
+    path: Path
+    recovered: bool
+    messages: int
+    bytes_before: int
+    bytes_after: int
+
+
+def recover_mcap(path: str | os.PathLike, metadata: Mapping[str, Mapping[str, str]] | None = None) -> RecoveryReport:
+    """Make a file a process left unfinished (killed mid-write: no summary, no footer)
+    readable by every MCAP reader, including the indexed `mcap.reader.make_reader(...)
+    .iter_messages()`: every complete record is copied, in order, into a new file that
+    gets a summary and a footer, which then replaces the old one atomically. A complete
+    file is left untouched.
+
+    Args:
+        path: the file.
+        metadata: extra metadata records (name -> string map) to append, e.g. why the
+            file was cut.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise McapLogError(f"{path}: cannot read ({exc})") from exc
+    prefix, has_footer = complete_prefix_length(data)
+    if has_footer:
+        return RecoveryReport(path, False, -1, len(data), len(data))
+    temp = path.with_name(f".{path.name}.recovering")
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    count = 0
+    with open(temp, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        profile, library = "", "demodiffusion-studio (recovered)"
+        started = False
+        for record in _records(data, prefix, path):
+            if isinstance(record, Header):
+                profile = record.profile
+                writer.start(profile=profile, library=library)
+                started = True
+                continue
+            if not started:
+                writer.start(profile=profile, library=library)
+                started = True
+            if isinstance(record, Schema):
+                schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                channel_ids[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                                 schema_ids.get(record.schema_id, 0),
+                                                                 dict(record.metadata))
+            elif isinstance(record, Message):
+                if record.channel_id not in channel_ids:
+                    raise McapLogError(f"{path}: message on channel {record.channel_id}, which no channel record defines")
+                writer.add_message(channel_ids[record.channel_id], log_time=record.log_time, data=record.data,
+                                   publish_time=record.publish_time, sequence=record.sequence)
+                count += 1
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, dict(record.metadata))
+            elif isinstance(record, Attachment):
+                writer.add_attachment(create_time=record.create_time, log_time=record.log_time, name=record.name,
+                                      media_type=record.media_type, data=record.data)
+        if not started:
+            writer.start(profile=profile, library=library)
+        for name, values in (metadata or {}).items():
+            writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        writer.finish()
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(temp, path)
+    return RecoveryReport(path, True, count, len(data), path.stat().st_size)

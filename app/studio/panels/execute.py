@@ -38,12 +38,51 @@ class ExecutePanel:
         self.ctx = ctx
         self.refine = refine
         with gui.add_folder("Execute"):
-            self.robot = gui.add_dropdown("Robot", ("sim",), initial_value="sim", hint="the MuJoCo Panda")
+            robots = {r["name"]: r for r in ctx.service.robots.status()}
+            self._robots = robots
+            self.robot = gui.add_dropdown("Robot", tuple(robots), initial_value="sim",
+                                          hint="which robot Execute moves (a real one asks for confirmation first)")
+            self.moves = gui.add_markdown(_moves_text(robots["sim"]))
+            self.stop = gui.add_button("STOP (e-stop)", color="red", icon=viser.Icon.HAND_STOP,
+                                       hint="stop every robot now; they refuse new sessions until released")
+            self.release = gui.add_button("Release e-stop", icon=viser.Icon.LOCK_OPEN, visible=False)
             self.button = gui.add_button("Execute", color="green", icon=viser.Icon.PLAYER_PLAY)
             self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.result = gui.add_markdown("Runs the current demo with the Refine settings.")
             self.camera = gui.add_image(_blank(), label="Policy camera", visible=False)
         self.button.on_click(ctx.guard("Execute", self._execute))
+        self.robot.on_update(lambda _: setattr(self.moves, "content", _moves_text(self._robots[self.robot.value])))
+        self.stop.on_click(ctx.guard("E-stop", self._estop))
+        self.release.on_click(ctx.guard("Release e-stop", self._release))
+
+    def _estop(self, event: viser.GuiEvent) -> None:
+        result = self.ctx.service.robots.estop("studio STOP button")
+        self.release.visible = True
+        self.ctx.notify(None, "E-stop", f"stopped: {', '.join(result['stopped']) or 'nothing was moving'}; every robot "
+                        "refuses new sessions until released", color="red", seconds=None)
+
+    def _release(self, event: viser.GuiEvent) -> None:
+        for name in self._robots:
+            self.ctx.service.robots.release_estop(name)
+        self.release.visible = False
+        self.ctx.notify(event.client, "E-stop released", "the robots accept sessions again", color="green")
+
+    def _confirm_real(self, event: viser.GuiEvent) -> None:
+        """A rollout on a real robot: ask first (the robot moves to the demo's start)."""
+        spec = self._robots[self.robot.value]
+        with event.client.gui.add_modal(f"Move the real robot? ({spec['description']})") as modal:
+            event.client.gui.add_markdown("The robot moves slowly to the demo's first configuration, then follows "
+                                          "the retargeted demo (kinematic). Check that the workspace is clear and "
+                                          "keep a hand on the hardware e-stop.")
+            go = event.client.gui.add_button("Move the robot", color="red")
+            cancel = event.client.gui.add_button("Cancel")
+
+            def start(e: viser.GuiEvent) -> None:
+                modal.close()
+                self._execute(e, confirmed=True)
+
+            go.on_click(self.ctx.guard("Execute", start))
+            cancel.on_click(lambda _: modal.close())
 
     def _show_live(self, rollout_id: str) -> None:
         """The robot where the running rollout has it, and the path executed so far
@@ -57,13 +96,16 @@ class ExecutePanel:
         self.ctx.scene.show_live(log.q[-1], FINGER_OPEN_M * float(log.gripper_opening[-1]), log.tcp_positions,
                                  1.0 - log.gripper_opening)
 
-    def _execute(self, event: viser.GuiEvent) -> None:
+    def _execute(self, event: viser.GuiEvent, confirmed: bool = False) -> None:
         demo_id = self.ctx.selection.demo_id
         if demo_id is None:
             raise ValidationError("no demo selected; pick or record a demo first")
+        if self._robots[self.robot.value]["real"] and not confirmed:
+            self._confirm_real(event)
+            return
         method = self.refine.method.value
         request = RolloutRequest(demo_id=demo_id, method=method, noise_level=self.refine.noise_level,
-                                 seed=int(self.refine.seed.value), robot=self.robot.value)
+                                 seed=int(self.refine.seed.value), robot=self.robot.value, confirmed=confirmed)
         job, rollout_id = self.ctx.service.start_rollout(request)
         with self.ctx.lock:
             self.ctx.selection.rollout_id = rollout_id
@@ -104,6 +146,12 @@ class ExecutePanel:
         self.ctx.emit("replay", rollout_id)  # the Rollouts panel puts it on the timeline
         self.ctx.notify(client, "Rollout finished", "success" if info.success else "the task was not completed",
                         color="green" if info.success else "yellow")
+
+
+def _moves_text(robot: dict) -> str:
+    """Markdown: which robot Execute will move."""
+    kind = "**real robot**: kinematic retargeting only, asks for confirmation" if robot["real"] else "simulation"
+    return f"Execute moves: {robot['description']} ({kind})"
 
 
 def _blank() -> np.ndarray:

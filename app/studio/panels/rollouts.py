@@ -19,9 +19,23 @@ from demodiffusion_core.logs.rollout_log import RolloutLog, read_rollout_log
 from server.errors import NotFoundError
 
 
+#: A rollout's result marker: what happened to the task (not to the job that ran it).
+OUTCOME_MARKERS = {"success": "✅ task done", "failure": "❌ task not done", "interrupted": "⏹ interrupted",
+                   "cancelled": "⏹ cancelled", "failed": "⚠️ error"}
+
+
+def task_outcome(info) -> str:
+    """How the task ended, in words with a marker; the run's state while it is not over."""
+    outcome = getattr(info, "outcome", None)
+    if outcome is None and info.success is not None:  # records written before `outcome` existed
+        outcome = "success" if info.success else "failure"
+    if outcome is None and info.state in ("failed", "cancelled"):
+        outcome = info.state
+    return OUTCOME_MARKERS.get(outcome, f"{info.state}…")
+
+
 def rollout_label(info) -> str:
-    outcome = {True: "ok", False: "fail", None: info.state}[info.success]
-    return f"{info.created_at[11:19]} {info.method} k={info.noise_level:.2f} · {outcome} ({info.id[-4:]})"
+    return f"{info.created_at[11:19]} {info.method} k={info.noise_level:.2f} · {task_outcome(info)} ({info.id[-4:]})"
 
 
 def rollout_track(log: RolloutLog, label: str) -> Track:
@@ -66,10 +80,9 @@ class RolloutsPanel:
 
     def _describe(self, rollout_id: str) -> None:
         info = self.ctx.service.get_rollout(rollout_id)
-        outcome = {True: "success", False: "failure", None: "no outcome yet"}[info.success]
         url = self.download_url(rollout_id)
         link = f"[download the MCAP log]({url})" if self.ctx.api_url else f"MCAP log: `GET {url}` on the API server"
-        self.info.content = (f"`{info.id}` on demo `{info.demo_id}` · {info.state} · {outcome}  \n"
+        self.info.content = (f"**{task_outcome(info)}** · `{info.id}` on demo `{info.demo_id}`  \n"
                              f"{info.method}, s*/S = {info.noise_level:.2f}, seed {info.seed} · "
                              f"{info.steps} steps, {info.seconds:.1f} s · {info.mcap_bytes / 1e6:.1f} MB  \n{link}")
 
