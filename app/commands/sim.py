@@ -70,12 +70,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "e.g. --set noise_sigma_m=0.005 --set lateral_offset=[0.01,0]")
     h.add_argument("--clean", action="store_true",
                    help="no capture imperfections and no random jitters (HumanDemoParams.clean()), before --set")
+    _strategy_arg(h)
     _json_flag(h)
     h.set_defaults(func=run_human_demo)
 
     rp = simsub.add_parser("replay", help="replay a synthetic human demo open loop (kinematic retargeting)",
                            description="Synthesize the task's human demo in its nominal scene ('human' stream), "
-                           "retarget it with the matching tool offset (the human's grasp point) and replay it open "
+                           "retarget it with the one Panda tool offset (PANDA_TOOL_OFFSET) and replay it open "
                            "loop: the arm starts at the IK of the first pose and tracks the demo one frame per "
                            "15 Hz step (demodiffusion_core.sim.replay). Prints success and TCP tracking errors.")
     rp.add_argument("--task", required=True, help="task name, or 'all'")
@@ -89,6 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("--placement-noise", type=float, default=0.0, metavar="M",
                     help="replay in a layout drawn around the nominal one ('eval' stream, no distractors) with "
                     "placement spread M / 0.05, so 0.05 = the evaluation region (+-5 cm); default 0: the nominal scene")
+    _strategy_arg(rp)
     _json_flag(rp)
     rp.set_defaults(func=run_replay)
 
@@ -277,6 +279,12 @@ def _override(params, assignments: list[str]):
         raise ValidationError(f"--set: {exc}") from exc
 
 
+def _strategy_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--strategy", choices=("person", "robot_plan"), default="person",
+                        help="how the synthetic human does the task: person (default: the task's human strategy, "
+                        "docs/human-model.md) or robot_plan (the robot expert's plan with a hand attached)")
+
+
 def scene_sidecar_path(out: Path) -> Path:
     """`demo.npy` -> `demo.scene.json`, beside it."""
     return out.with_name(f"{out.stem}.scene.json")
@@ -294,7 +302,7 @@ def run_human_demo(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise DemoDiffusionError(f"synthetic human demonstrations are not available ({exc})") from exc
     start = time.perf_counter()
-    params = HumanDemoParams()
+    params = HumanDemoParams(strategy=args.strategy)
     params = _override(params.clean() if args.clean else params, args.set)
     rng = np.random.default_rng(episode_seed_sequence(task.name, args.seed, "human"))
     demo = synthesize_demo(task, params, rng)
@@ -353,7 +361,8 @@ def run_replay(args: argparse.Namespace) -> int:
     _non_negative("seed", args.seed)
     if not (np.isfinite(args.placement_noise) and args.placement_noise >= 0):
         raise ValidationError(f"--placement-noise: {args.placement_noise}, expected metres >= 0")
-    params = HumanDemoParams().clean() if args.clean else HumanDemoParams()
+    params = HumanDemoParams(strategy=args.strategy)
+    params = params.clean() if args.clean else params
     spread = args.placement_noise / PLACEMENT_NOISE_PER_SPREAD
     start = time.perf_counter()
     rows = replay_report(names, [args.seed], params, placement_spread=spread)
@@ -366,7 +375,7 @@ def run_replay(args: argparse.Namespace) -> int:
     } for r in rows]
     result = {
         "seed": args.seed, "clean": bool(args.clean), "placement_noise_m": float(args.placement_noise),
-        "placement_spread": spread, "results": results,
+        "placement_spread": spread, "strategy": args.strategy, "results": results,
         "success_rate": float(np.mean([r["success"] for r in results])),
         "seconds": time.perf_counter() - start,
     }

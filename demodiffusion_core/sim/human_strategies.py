@@ -367,9 +367,12 @@ class CloseMicrowaveHuman(HumanStrategy):
     hand_point = "palm"
     flexion = FLAT
     description = ("flat hand, palm on the door's outer face at 75 % of its width from the hinge (where a "
-                   "push closes a door with little force, inside the handle), mid-height, fingers up and "
-                   "30 deg toward the free edge, pushing it along its arc until shut, then backing away")
+                   "push closes a door with little force, inside the handle), mid-height, fingers along the "
+                   "door toward the hinge and 30 deg down (the forearm reaching forward and down to a low "
+                   "tabletop door), pushing it along its arc until shut, then backing away")
     push_fraction: ClassVar[float] = 0.75
+    #: Fingers below the horizontal: the hand continues a forearm that reaches down
+    #: from a standing person's shoulder to a door 10 cm above the table.
     finger_tilt_rad: ClassVar[float] = float(np.radians(30.0))
     closure: ClassVar[float] = 0.1
 
@@ -388,7 +391,7 @@ class CloseMicrowaveHuman(HumanStrategy):
             edge = rot @ door_direction(beta)
             point = _world(frame, g.hinge_local + radius * door_direction(beta)
                            + g.door_thickness / 2 * door_outer_normal(beta))
-            fwd = np.cos(self.finger_tilt_rad) * up + np.sin(self.finger_tilt_rad) * edge
+            fwd = -np.cos(self.finger_tilt_rad) * edge - np.sin(self.finger_tilt_rad) * up
             return frame_from(fwd, -outer), point
 
         R0, p0 = placed(beta0)
@@ -464,20 +467,19 @@ class PickBearHuman(HumanStrategy):
     task_name = "pick_bear"
     hand_point = "power"
     flexion = POWER
-    description = ("whole-hand grasp around the bear's neck from its front (palm toward it, thumb up, fingers "
-                   "wrapping round the neck), lifting it 15 cm and holding it there")
+    description = ("whole-hand grasp around the bear's neck as around a bottle: the hand from the neck's "
+                   "right side (robot's right), palm toward it, fingers forward wrapping round it, thumb up "
+                   "(the neck's axis along the fist); lifting it 15 cm and holding it there")
     closure: ClassVar[float] = 0.8
     lift_m: ClassVar[float] = 0.15
 
     def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
         pose = env.body_pose("bear")
         neck = pose[:3, 3] + pose[:3, 2] * task.geometry.neck_z
-        into = -pose[:3, 0]  # into the bear's front (it faces its +x)
-        into[2] = 0.0
-        into /= np.linalg.norm(into)
         up = np.array([0.0, 0.0, 1.0])
-        ulnar = -up  # thumb up
-        R = np.column_stack([np.cross(ulnar, into), ulnar, into])
+        into = np.array([0.0, 1.0, 0.0])  # the palm faces +y: the right hand comes from the neck's -y side
+        ulnar = -up  # thumb up, the neck's axis along the fist
+        R = np.column_stack([np.cross(ulnar, into), ulnar, into])  # fingers forward (+x)
         b.place(R, neck - 0.10 * into + 0.05 * up, 0.1, 0.5, contact=False)
         b.place(R, neck, 0.1, APPROACH_S)
         b.hold(self.closure, FINGER_MOTION_S)
