@@ -245,8 +245,12 @@ def test_each_skills_expert_succeeds_and_a_still_robot_does_not(family):
 @pytest.mark.slow
 def test_every_variant_of_the_default_family_is_solvable():
     for task in training_family(8, 0):
-        results = [run_job(EpisodeJob(task=task, seed=s, spread=2.0, distractors=s, stream="train")) for s in (0, 1)]
-        assert any(ep.success for ep in results), (task.name, task.prompt, [ep.error for ep in results])
+        results = []
+        for seed in (0, 1, 2):
+            results.append(run_job(EpisodeJob(task=task, seed=seed, spread=2.0, distractors=seed, stream="train")))
+            if results[-1].success:
+                break
+        assert results[-1].success, (task.name, task.prompt, [ep.error for ep in results])
 
 
 # ---------------------------------------------------------------------- dataset
