@@ -29,6 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", metavar="ws://HOST:PORT", help="use a remote policy server (`demodiffusion policy serve`) "
                    "instead of a checkpoint, for every method")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="run the episodes as Ray tasks: on a "
+                   "local Ray of --workers CPUs, or on the cluster at ADDRESS (e.g. auto, ray://head:10001)")
     p.add_argument("--spread", type=float, default=1.0, help="placement region scale (0: the demo's own scene)")
     p.add_argument("--keypoint-shift", type=float, default=0.0,
                    help="shift the demo's keypoints by this many metres in a random direction (paper: 0.05)")
@@ -51,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         tasks=tuple(tasks), methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
         noise_levels=args.noise_levels, episodes=args.episodes, seeds=args.seeds, base_seed=args.seed,
         checkpoint=args.policy or (str(args.checkpoint) if args.checkpoint else None), workers=args.workers,
-        spread=args.spread, keypoint_shift_m=args.keypoint_shift, variant=args.variant,
+        spread=args.spread, keypoint_shift_m=args.keypoint_shift, variant=args.variant, ray_address=args.ray,
     )
     report = evaluate(config)
     result = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}

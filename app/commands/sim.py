@@ -116,6 +116,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--noise-std", type=float, default=0.15, help="injected joint-velocity noise, rad/s (0.15)")
     d.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     _workers_arg(d)
+    d.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="run the episodes as Ray tasks: on a "
+                   "local Ray of --workers CPUs, or on the cluster at ADDRESS (e.g. auto, ray://head:10001)")
     _json_flag(d)
     d.set_defaults(func=run_dataset)
 
@@ -416,7 +418,8 @@ def run_dataset(args: argparse.Namespace) -> int:
     config = DatasetConfig(episodes=args.episodes, seed=args.seed, tasks=names, spread=args.spread,
                            max_distractors=args.max_distractors, noise_fraction=args.noise_fraction,
                            noise_std=args.noise_std, workers=args.workers, family=family,
-                           variants_per_skill=args.variants_per_skill, family_seed=args.family_seed)
+                           variants_per_skill=args.variants_per_skill, family_seed=args.family_seed,
+                           ray_address=args.ray)
     summary = generate_dataset(args.out, config, overwrite=args.overwrite, progress=True)
     emit(summary.as_dict() | {"manifest": str(args.out / "manifest.json")}, args.json, _human_dataset)
     return 0

@@ -42,6 +42,8 @@ class EvalConfig:
     keypoint_shift_m: the paper's noisy-demonstration test: the whole tracked hand is
         shifted by this distance in a random direction (drawn once per task demo).
     variant: retargeting variant ("all-fingers" or the "thumb-index" ablation).
+    ray_address: run the episodes as Ray tasks: "local" (a local Ray of `workers`
+        CPUs) or a cluster's address; None: the process pool.
     """
 
     tasks: tuple[str, ...]
@@ -57,6 +59,7 @@ class EvalConfig:
     open_loop: int = 8
     keypoint_shift_m: float = 0.0
     variant: str = "all-fingers"
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.seeds < 1:
@@ -168,6 +171,12 @@ def run_job(job: EvalJob) -> EpisodeResult:
                              time.perf_counter() - start, f"{type(exc).__name__}: {exc}")
 
 
+def lost_job(job: EvalJob, error: BaseException) -> EpisodeResult:
+    """The failed result of an episode whose worker died twice (Ray)."""
+    return EpisodeResult(job.task, job.method, job.noise_level, job.seed_group, job.eval_seed, False, 0, 0.0,
+                         f"worker lost twice: {type(error).__name__}: {error}")
+
+
 @dataclass(frozen=True)
 class EvalReport:
     """Rows: one per (task, method, k) with success mean/std over seed groups."""
@@ -274,7 +283,8 @@ def evaluate(config: EvalConfig, progress: bool = True) -> EvalReport:
         for e in range(config.episodes)
         for method, k in config.settings()
     ]
-    results = run_many(run_job, jobs, workers=config.workers, progress=progress, description="eval")
+    results = run_many(run_job, jobs, workers=config.workers, progress=progress, description="eval",
+                       ray_address=config.ray_address, lost=lost_job)
     return summarize(results, config, time.perf_counter() - start)
 
 

@@ -79,7 +79,7 @@ import numpy as np
 
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.errors import DemoFormatError, ValidationError
-from demodiffusion_core.sim.episodes import STREAMS, EpisodeJob, ExpertEpisode, imap_many, run_job
+from demodiffusion_core.sim.episodes import STREAMS, EpisodeJob, ExpertEpisode, imap_many, lost_job, run_job
 from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Task
 from demodiffusion_core.version import code_version
 
@@ -115,6 +115,8 @@ class DatasetConfig:
         variants_per_skill: variants of each skill in the generalist family.
         family_seed: the generalist family's seed (which variants), independent of
             `seed` (which scenes).
+        ray_address: run the episodes as Ray tasks: "local" (a local Ray of `workers`
+            CPUs) or a cluster's address; None: the process pool. Same seeds, same data.
     """
 
     episodes: int
@@ -128,6 +130,7 @@ class DatasetConfig:
     family: str = "generalist"
     variants_per_skill: int = 8
     family_seed: int = 0
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -261,7 +264,8 @@ def generate_dataset(
     per_task = {t.name: {"attempted": 0, "kept": 0, "failed": 0, "errors": 0} for t in tasks}
     skills = {t.name: skill_of(t) for t in tasks}
     entries, failures, steps, rate = [], [], 0, None
-    for ep in imap_many(run_job, jobs, config.workers, progress, description="dataset"):
+    for ep in imap_many(run_job, jobs, config.workers, progress, description="dataset", ray_address=config.ray_address,
+                        lost=lost_job):
         counts = per_task[ep.task_name]
         counts["attempted"] += 1
         if not ep.success:

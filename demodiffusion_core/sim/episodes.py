@@ -278,12 +278,20 @@ def run_job(job: EpisodeJob) -> ExpertEpisode:
         return run_expert_episode(task, job.seed, spread=job.spread, distractors=job.distractors,
                                   action_noise_std=job.action_noise_std, stream=job.stream)
     except Exception as exc:  # noqa: BLE001 - reported per episode, see the docstring
-        return ExpertEpisode(
-            task_name=task.name, prompt=task.prompt, seed=int(job.seed), stream=job.stream,
-            spread=float(job.spread), distractors=int(job.distractors), action_noise_std=float(job.action_noise_std),
-            layout=None, success=False, **_empty_arrays(), rate_hz=0.0, seconds=time.perf_counter() - start,
-            error=f"{type(exc).__name__}: {exc}",
-        )
+        return _failed_episode(job, task, f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
+
+
+def _failed_episode(job: EpisodeJob, task: Task, error: str, seconds: float) -> ExpertEpisode:
+    return ExpertEpisode(
+        task_name=task.name, prompt=task.prompt, seed=int(job.seed), stream=job.stream,
+        spread=float(job.spread), distractors=int(job.distractors), action_noise_std=float(job.action_noise_std),
+        layout=None, success=False, **_empty_arrays(), rate_hz=0.0, seconds=seconds, error=error,
+    )
+
+
+def lost_job(job: EpisodeJob, error: BaseException) -> ExpertEpisode:
+    """The failed episode of a job whose worker died twice (Ray; see `imap_many`)."""
+    return _failed_episode(job, _resolve(job.task), f"worker lost twice: {type(error).__name__}: {error}", 0.0)
 
 
 def imap_many(
@@ -293,6 +301,8 @@ def imap_many(
     progress: bool = True,
     *,
     description: str = "episodes",
+    ray_address: str | None = None,
+    lost: Callable[[J, BaseException], R] | None = None,
 ) -> Iterator[R]:
     """Yield `fn(job)` for each job, in job order, computed on `workers` spawned processes.
 
@@ -306,6 +316,14 @@ def imap_many(
         raise ValidationError(f"workers: {workers!r}, expected a positive integer")
     bar = tqdm(total=len(jobs), desc=description, unit="ep", file=sys.stderr, disable=not progress, leave=False)
     try:
+        if ray_address is not None:  # Ray tasks instead of the pool (demodiffusion_core/interop/ray_tasks.py)
+            from demodiffusion_core.interop.ray_tasks import imap_ray
+
+            address = None if ray_address == "local" else ray_address
+            for result in imap_ray(fn, jobs, address=address, num_cpus=int(workers), lost=lost):
+                bar.update()
+                yield result
+            return
         if workers == 1 or len(jobs) <= 1:
             for job in jobs:
                 result = fn(job)
@@ -328,6 +346,8 @@ def run_many(
     progress: bool = True,
     *,
     description: str = "episodes",
+    ray_address: str | None = None,
+    lost: Callable[[J, BaseException], R] | None = None,
 ) -> list[R]:
     """`[fn(job) for job in jobs]`, on `workers` spawned processes, in job order.
 
@@ -335,8 +355,12 @@ def run_many(
         fn: a module-level (picklable) function.
         jobs: picklable arguments, one call each.
         workers: processes; 1 (or a single job) runs in this process, without
-            pickling, which also sees tasks registered here at run time.
+            pickling, which also sees tasks registered here at run time. With Ray:
+            the CPUs of the local Ray.
         progress: show a tqdm bar on stderr.
         description: the bar's label.
+        ray_address: run the jobs as Ray tasks instead: "local" starts a local Ray of
+            `workers` CPUs, anything else is the address of a running cluster.
+        lost: with Ray, the result of a job whose worker died twice (else it raises).
     """
-    return list(imap_many(fn, jobs, workers, progress, description=description))
+    return list(imap_many(fn, jobs, workers, progress, description=description, ray_address=ray_address, lost=lost))
