@@ -160,3 +160,18 @@ def test_episodes_label_trim_mcap_delete(client, service, recorded_episode, tmp_
     assert client.delete(f"/api/episodes/{eid}").status_code == 204
     assert client.get(f"/api/episodes/{eid}").status_code == 404
     assert client.get(f"/api/episodes/{eid}/mcap").status_code == 404
+
+
+def test_teleop_and_episode_routes_need_the_token_when_one_is_set(service):
+    from fastapi.testclient import TestClient
+
+    from server.api import create_app
+
+    with TestClient(create_app(service, token="s3cret")) as c:
+        for method, path in (("post", "/api/teleop"), ("get", "/api/teleop/tele-0123456789ab"),
+                             ("post", "/api/teleop/tele-0123456789ab/target"), ("get", "/api/episodes"),
+                             ("get", "/api/episodes/epi-0123456789ab/mcap")):
+            r = getattr(c, method)(path)
+            assert r.status_code == 401 and r.json()["error"] == "unauthorized", path
+        r = c.get("/api/episodes", headers={"Authorization": "Bearer s3cret"})
+        assert r.status_code == 200 and r.json() == []
