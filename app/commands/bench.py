@@ -10,7 +10,7 @@ from app.output import emit
 from demodiffusion_core.errors import ValidationError
 
 #: Each names a module `bench.<name>` with `run(repeats, **options) -> dict` and `describe(dict) -> str`.
-BENCHMARKS = ("retarget", "sim", "policy", "refine", "triangulate", "mediapipe", "api", "studio", "fidelity", "teleop",
+BENCHMARKS = ("retarget", "sim", "policy", "refine", "triangulate", "mediapipe", "api", "studio", "fidelity", "teleop", "levers",
               "remote_policy")
 
 

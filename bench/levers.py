@@ -1,0 +1,78 @@
+"""The refinement-fidelity levers, one at a time (issue 12): why a prior moved a correct chunk.
+
+Every variant is trained with the same budget on the same small dataset of the eight
+paper tasks' expert episodes (480 episodes, "train" stream, seed 0), then measured by
+`bench fidelity`'s measurement on the same held-out expert episodes (the "eval" stream
+from seed 900000 on). Only one field of the policy config differs from the row above
+it, so each row measures one lever:
+
+    minmax     min-max action normalization (the old recipe)
+    quantile   1st..99th percentile normalization (openpi's pi0-FAST / pi0.5 choice)
+    std        z-score normalization (openpi's pi0 choice): the new default
+    std-x0     z-score, the network predicting the clean chunk instead of the noise
+
+Training length is measured on the bundled prior's own run instead (its EMA weights
+every 1500 steps; README "Refinement fidelity"). About 15 minutes a variant on one
+core: `demodiffusion bench levers --json` (or `make levers`) takes about an hour.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from bench.fidelity import EPISODES_PER_TASK, OPEN_LOOP, _expert_episodes
+from demodiffusion_core.evaluation.fidelity import LEVELS, chunks_from_episodes, measure_fidelity
+
+#: name -> config overrides of the "default" config.
+VARIANTS: dict[str, dict] = {
+    "minmax": {"action_normalization": "minmax", "clip_sample": 1.0},
+    "quantile": {"action_normalization": "quantile", "clip_sample": 3.0},
+    "std": {"action_normalization": "std", "clip_sample": 5.0},
+    "std-x0": {"action_normalization": "std", "clip_sample": 5.0, "prediction": "sample"},
+}
+DATASET_EPISODES = 480
+TRAIN_STEPS = 1500
+
+
+def run(repeats: int = 1, *, data: Path | None = None) -> dict:
+    """Train every variant on `data` (default: a fresh 480-episode paper-task dataset)
+    and measure its fidelity; `repeats` is unused."""
+    from demodiffusion_core.policy.checkpoint import load_policy
+    from demodiffusion_core.policy.config import get_config
+    from demodiffusion_core.policy.train import train
+    from demodiffusion_core.sim.dataset import DatasetConfig, generate_dataset
+
+    del repeats
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(data) if data else Path(tmp) / "data"
+        if data is None:
+            generate_dataset(folder, DatasetConfig(episodes=DATASET_EPISODES, seed=0, family="paper", workers=2))
+        episodes = _expert_episodes(EPISODES_PER_TASK)
+        rows = {}
+        for name, overrides in VARIANTS.items():
+            config = get_config("default").with_(train_steps=TRAIN_STEPS, **overrides)
+            ckpt = Path(tmp) / f"{name}.ckpt"
+            result = train(config, folder, ckpt)
+            policy, _ = load_policy(ckpt)
+            c = policy.config
+            chunks = chunks_from_episodes(episodes, c.horizon, c.n_obs_steps, OPEN_LOOP)
+            fid = measure_fidelity(policy, chunks, LEVELS, seeds=4, open_loop=OPEN_LOOP)
+            rows[name] = {"overrides": overrides, "final_loss": result.final_loss, "train_seconds": result.seconds,
+                          "tcp_deviation_mm": fid["tcp_deviation_mm"],
+                          "gripper_flip_fraction": fid["gripper_flip_fraction"]}
+    return {"variants": rows, "train_steps": TRAIN_STEPS, "dataset_episodes": DATASET_EPISODES,
+            "threads": torch.get_num_threads(), "seconds": time.perf_counter() - start}
+
+
+def describe(r: dict) -> str:
+    lines = [f"fidelity levers ({r['train_steps']} training steps each on {r['dataset_episodes']} paper-task episodes): "
+             "TCP deviation median / p90, mm"]
+    for name, row in r["variants"].items():
+        cells = "  ".join(f"k={k}: {d['median']:5.1f} / {d['p90']:5.1f}" for k, d in row["tcp_deviation_mm"].items())
+        lines.append(f"  {name:9s} {cells}")
+    lines.append(f"  ({r['seconds'] / 60:.0f} min)")
+    return "\n".join(lines)
