@@ -14,10 +14,11 @@ from demodiffusion_core.errors import DemoDiffusionError
 
 from app.commands import bench, calibrate, capture, evaluate, process_demo, retarget, rollout, sim, studio, train, triangulate
 from app.commands import export
+from app.commands import robot as robot_command
 
 #: Each module contributes `register(subparsers)`; its parsers set `func`.
 COMMANDS = (retarget, sim, train, rollout, evaluate, bench, studio, process_demo, triangulate, calibrate, capture,
-            export)
+            export, robot_command)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Callable
 
+from demodiffusion_core.robot.franka import NO_OBJECT_STATE, REAL_ROBOT_METHODS
 from demodiffusion_core.robot.safety import SafetyLayer, find_safety_layer
 from server.errors import ConflictError, NotFoundError
 from server.storage import now_iso
@@ -235,14 +236,6 @@ class RobotRegistry:
                 entry.layers.clear()
 
 
-#: Why the state policy cannot run on a real robot (shown as the error).
-NO_OBJECT_STATE = ("the bundled policy is state-based: it observes the task objects' poses (object_state, "
-                   "11 values) that only the simulator knows, and a real robot does not measure them; "
-                   "run method 'kinematic' (retargeting alone) or teleoperation on the real robot, or "
-                   "policy / demodiffusion in simulation. A policy whose observations the robot provides "
-                   "(images) is needed for policy or DemoDiffusion on hardware")
-
-
 def check_rollout(registry: RobotRegistry, robot: str, method: str, confirmed: bool) -> None:
     """Refuse at once a rollout that cannot run on `robot`: an unknown robot (404), a
     held or e-stopped one (409), a policy method on a real robot (422: no object state),
@@ -250,7 +243,7 @@ def check_rollout(registry: RobotRegistry, robot: str, method: str, confirmed: b
     from demodiffusion_core.errors import ValidationError
 
     spec = registry.spec(robot)
-    if spec.real and method != "kinematic":
+    if spec.real and method not in REAL_ROBOT_METHODS:
         raise ValidationError(f"method {method!r} on the real robot {robot!r}: {NO_OBJECT_STATE}")
     if spec.real and not confirmed:
         raise ConflictError(f"a rollout on the real robot {robot!r} ({spec.description}) moves it to the demo's start "
@@ -277,3 +270,12 @@ def session_environment(lease: Lease, task: str, layout: dict, start_q: Any = No
     robot = lease.robot()
     robot.begin_session(prompt=make_task(task).prompt, confirmed_start=start_q)
     return robot, False
+
+
+def franka_spec(ip: str, **settings: Any) -> RobotSpec:
+    """The registry entry of a Franka at `ip` (connects on first use; `settings` are
+    `FrankaConfig` fields, e.g. table_z)."""
+    from demodiffusion_core.robot.franka import FrankaConfig, FrankaRobot
+
+    config = FrankaConfig(ip, **settings)
+    return RobotSpec(FRANKA, real=True, description=f"Franka at {ip}", connect=lambda: FrankaRobot(config))

@@ -29,6 +29,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", type=Path, help="policy checkpoint (default: the bundled policy)")
     p.add_argument("--policy", metavar="ws://HOST:PORT", help="use a remote policy server (`demodiffusion policy serve`) "
                    "instead of a checkpoint, for previews and rollouts")
+    p.add_argument("--robot", choices=("sim", "franka"), default="sim",
+                   help="franka: also offer the real Franka at --robot-ip (REST robot: \"franka\"; kinematic "
+                   "retargeting and teleop only; rollouts ask for confirmation)")
+    p.add_argument("--robot-ip", help="the Franka's FCI address (with --robot franka; 127.0.0.1 for franky-sim)")
+    p.add_argument("--table-z", type=float, default=0.0,
+                   help="the table plane's height in the Franka's base frame, metres (its safety floor)")
     p.set_defaults(func=run)
 
 
@@ -69,10 +75,18 @@ def run(args: argparse.Namespace) -> int:
     from server.service import ServiceConfig, StudioService
 
     token, generated = resolve_token(args.host, args.token)
+    robots = ()
+    if args.robot == "franka":
+        if not args.robot_ip:
+            print("demodiffusion studio: error: --robot franka needs --robot-ip IP (the robot's FCI address)", file=sys.stderr)
+            return 2
+        from server.robots import franka_spec
+
+        robots = (franka_spec(args.robot_ip, table_z=args.table_z),)
     _set_torch_threads()
     service = StudioService(ServiceConfig(data_dir=args.data_dir, policy_path=args.checkpoint, policy_url=args.policy,
                                           seed_examples=not args.no_examples,
-                                          viser_port=None if args.headless else args.viser_port))
+                                          viser_port=None if args.headless else args.viser_port, robots=robots))
     service.start()
     viewer = None
     try:

@@ -7,9 +7,12 @@ reaches it. Each `step(action)`:
 1. refuses a malformed action (wrong shape, not numbers, NaN/inf, gripper outside
    [0, 1]) with a `ValidationError` and sends nothing: a real arm then stops by its
    watchdog, a simulated one does not move;
-2. after an e-stop (`estop()`, from any thread) sends zero joint velocity (the gripper
-   keeps its last command) and raises `EmergencyStopError`, on every later step too,
-   until `release_estop()` is called explicitly;
+2. after an e-stop (`estop()`, from any thread: it halts the robot at once) sends zero
+   joint velocity (the gripper keeps its last command) and raises
+   `EmergencyStopError`, on every later step too, until `release_estop()` is called
+   explicitly. A robot that can halt (`halt()`, the real arm) is halted again instead
+   of being sent a zero-velocity motion: franky would start that motion from the
+   velocity commanded before the stop and ramp down from there, moving the arm again;
 3. limits the 7 joint velocities with `CommandLimiter.limit`, in this order:
    - velocity: clipped to the model's velocity limit per joint;
    - joint position: near a limit the speed toward it is capped at
@@ -345,11 +348,16 @@ class SafetyReport:
 
 
 class _Watchdog:
-    """Calls `on_expire` once when `kick` is not called again within `timeout` s."""
+    """Calls `on_expire` once when `kick` is not called again within `timeout` s of
+    `clock` (the robot's own clock where it has one: a simulator behind the robot
+    protocol may run slower than real time; polled every `poll` wall seconds)."""
 
-    def __init__(self, timeout: float, on_expire: Callable[[], None]) -> None:
+    def __init__(self, timeout: float, on_expire: Callable[[], None], clock: Callable[[], float] | None = None,
+                 poll: float = 0.005) -> None:
         self.timeout = timeout
         self._on_expire = on_expire
+        self._clock = clock or time.monotonic
+        self._poll = poll
         self._deadline: float | None = None
         self._cond = threading.Condition()
         self._closed = False
@@ -358,7 +366,7 @@ class _Watchdog:
 
     def kick(self) -> None:
         with self._cond:
-            self._deadline = time.monotonic() + self.timeout
+            self._deadline = self._clock() + self.timeout
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="safety-watchdog", daemon=True)
                 self._thread.start()
@@ -382,9 +390,9 @@ class _Watchdog:
                 if self._deadline is None:
                     self._cond.wait()
                     continue
-                left = self._deadline - time.monotonic()
+                left = self._deadline - self._clock()
                 if left > 0:
-                    self._cond.wait(left)
+                    self._cond.wait(min(left, self._poll) if self._clock is not time.monotonic else left)
                     continue
                 self._deadline = None
                 self.expired += 1
@@ -416,7 +424,10 @@ class SafetyLayer:
     The wrapped environment takes (8,) actions that are already safe. Optional hooks
     it may have: `command_reference() -> (7,)` the joints a command starts from
     (default: the last observed q); `halt()` stops any motion at once, thread-safe
-    (default: nothing to stop, as in simulation). Attributes the layer does not have
+    (default: nothing to stop, as in simulation); `clock() -> seconds`, the robot's
+    own clock, which the watchdog counts in (default: the wall clock); `observe()`, the
+    current observation, so that a first command may come without a reset (a real arm
+    starts where it stands, as teleoperation does). Attributes the layer does not have
     are read from the wrapped environment.
 
     Thread safety: `step`/`reset` from one control thread; `estop`, `release_estop`
@@ -438,7 +449,8 @@ class SafetyLayer:
         self._last_obs: Any = None
         self.last_report: SafetyReport | None = None
         self.refused = 0
-        self._watchdog = _Watchdog(watchdog_periods * limiter.period, self._on_watchdog) if realtime else None
+        clock = getattr(env, "clock", None)
+        self._watchdog = _Watchdog(watchdog_periods * limiter.period, self._on_watchdog, clock) if realtime else None
 
     @property
     def limits(self) -> SafetyLimits:
@@ -489,6 +501,8 @@ class SafetyLayer:
         self._check_estop()
         if q is not None:
             q = self.limits.check_joints(q, self.joint_names)
+        if self._watchdog is not None:  # a reset is one long motion of its own
+            self._watchdog.disarm()
         obs = self.env.reset(q, **kwargs)
         self._previous = np.zeros(NUM_ARM_JOINTS)
         self._last_obs = obs
@@ -505,7 +519,11 @@ class SafetyLayer:
         if self._estop.is_set():
             stop = np.append(np.zeros(NUM_ARM_JOINTS), self._gripper)
             self.last_report = SafetyReport(a, stop, ("estop",))
-            self._last_obs = self.env.step(stop)
+            halt = getattr(self.env, "halt", None)
+            if halt is not None:  # a real arm: stopped, and no new motion may start (it would ramp from the old command)
+                halt()
+            else:
+                self._last_obs = self.env.step(stop)
             self._previous = np.zeros(NUM_ARM_JOINTS)
             self._check_estop()
         reference = self._reference()
@@ -535,7 +553,10 @@ class SafetyLayer:
         if hook is not None:
             return np.asarray(hook(), dtype=np.float64)
         if self._last_obs is None:
-            raise RuntimeError("step before reset: reset the robot first (it gives the joints commands start from)")
+            observe = getattr(self.env, "observe", None)  # a real arm starts where it is (teleop)
+            if observe is None:
+                raise RuntimeError("step before reset: reset the robot first (it gives the joints commands start from)")
+            self._last_obs = observe()
         return np.asarray(_robot_state(self._last_obs).q, dtype=np.float64)
 
     def _on_watchdog(self) -> None:

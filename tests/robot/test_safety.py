@@ -144,7 +144,7 @@ def test_the_tcp_speed_is_capped(panda) -> None:
     assert max(speeds) > 0.2
 
 
-def test_estop_sends_zero_velocity_until_released(panda) -> None:
+def test_estop_halts_a_real_arm_and_nothing_more_reaches_it_until_released(panda) -> None:
     layer, arm = make_layer(panda)
     layer.step(np.r_[np.full(7, 0.3), 1.0])
     layer.estop("test")
@@ -152,12 +152,32 @@ def test_estop_sends_zero_velocity_until_released(panda) -> None:
     for _ in range(3):
         with pytest.raises(EmergencyStopError, match="test"):
             layer.step(np.r_[np.full(7, 2.0), 0.0])
-    assert [list(a) for a in arm.received[1:]] == [[0.0] * 7 + [1.0]] * 3  # zero velocity; gripper held
+    assert len(arm.received) == 1 and arm.halts == 4  # halted again each time; no motion sent
+    assert list(layer.last_report.sent) == [0.0] * 7 + [1.0] and layer.last_report.limited == ("estop",)
     with pytest.raises(EmergencyStopError):
         layer.reset(HOME_Q)
     layer.release_estop()
     layer.step(np.r_[np.full(7, 2.0), 0.0])
     assert np.all(np.abs(arm.received[-1][:7]) <= np.array(FRANKA_JOINT_ACCELERATION) * DT + 1e-9)  # from rest
+
+
+class ArmWithoutHalt(RecordingArm):
+    """A simulated arm: it only moves inside step, so it has nothing to halt."""
+
+    halt = None
+
+
+def test_estop_sends_zero_velocity_to_an_arm_that_cannot_halt(panda) -> None:
+    urdf = panda.limits
+    arm = ArmWithoutHalt()
+    layer = SafetyLayer(arm, CommandLimiter(SafetyLimits(urdf.lower, urdf.upper, urdf.velocity), PandaModel(), RATE))
+    layer.reset(HOME_Q)
+    layer.step(np.r_[np.full(7, 0.3), 1.0])
+    layer.estop("test")
+    for _ in range(3):
+        with pytest.raises(EmergencyStopError):
+            layer.step(np.r_[np.full(7, 2.0), 0.0])
+    assert [list(a) for a in arm.received[1:]] == [[0.0] * 7 + [1.0]] * 3  # zero velocity; gripper held
 
 
 def test_estop_from_another_thread_during_a_command_stream(panda) -> None:
@@ -178,7 +198,7 @@ def test_estop_from_another_thread_during_a_command_stream(panda) -> None:
     layer.estop("operator")
     thread.join(timeout=10)
     assert errors and not thread.is_alive()
-    assert np.all(arm.received[-1][:7] == 0.0)
+    assert arm.halts >= 2  # at the e-stop, and again at the stream's next command
 
 
 def test_the_watchdog_halts_a_realtime_robot_when_commands_stop(panda) -> None:
