@@ -19,7 +19,7 @@ from demodiffusion_core.sim.episodes import EpisodeJob, episode_layout, run_job
 from demodiffusion_core.sim.skills import PAPER_OBJECT_WORDS, SKILL_SAMPLERS, skill_of, training_family
 from demodiffusion_core.sim.skills.blocks import BlockTask, PickBlock
 from demodiffusion_core.sim.skills.hinged import CloseDoor, CloseLid
-from demodiffusion_core.sim.skills.moving import DragContainer, WipeWith
+from demodiffusion_core.sim.skills.moving import DragContainer, SlideOnto, WipeWith
 from demodiffusion_core.sim.skills.placing import PlaceVessel
 from demodiffusion_core.sim.skills.variant import MIN_FACTOR, log_distance, outside_paper
 from demodiffusion_core.sim.task import OBJECT_STATE_DIM, TaskEnv
@@ -87,6 +87,8 @@ def paper_sizes(task) -> dict[str, np.ndarray]:
     if isinstance(task, PlaceVessel):
         return {"vessel": np.array([BowlOnStove.bowl.radius, BowlOnStove.bowl.height]),
                 "target": np.array(BowlOnStove.stove.size)}
+    if isinstance(task, SlideOnto):
+        return {"object": compiled_extent(IronRight(), "iron"), "patch": np.array(IronRight.curtain_size)}
     if isinstance(task, PickBlock):
         return {"object": compiled_extent(PickBear(), "bear")}
     if isinstance(task, BlockTask):
@@ -102,6 +104,8 @@ def variant_sizes(task) -> dict[str, np.ndarray]:
     if isinstance(task, DragContainer):
         g = task.geometry
         return {"container": np.array([g.length, g.width, g.height])}
+    if isinstance(task, SlideOnto):
+        return {"object": compiled_extent(task, "iron"), "patch": np.array(task.curtain_size)}
     if isinstance(task, (WipeWith, BlockTask)):
         return {"wiper" if isinstance(task, WipeWith) else "object": np.array(task.geometry.size)}
     return {"vessel": np.array([task.bowl.radius, task.bowl.height]), "target": np.array(task.stove.size)}
@@ -169,7 +173,7 @@ def test_every_object_kind_appears():
 
     kinds = {"close_lid": hinged.LID_KINDS, "close_door": hinged.DOOR_KINDS, "drag": moving.CONTAINER_KINDS,
              "wipe": moving.WIPER_KINDS, "place": placing.VESSEL_KINDS, "pick": blocks.PICK_KINDS,
-             "push": blocks.PUSH_KINDS}
+             "push": blocks.PUSH_KINDS, "slide": moving.HANDLED_KINDS}
     assert set(kinds) == set(SKILL_SAMPLERS)
     family = training_family(4, 9)
     for skill, names in kinds.items():
@@ -177,6 +181,8 @@ def test_every_object_kind_appears():
         assert seen == set(names), skill
     targets = {t.name.split("_on_")[1].rsplit("_", 1)[0] for t in family if t.skill == "place"}
     assert targets == set(placing.TARGET_KINDS)
+    patches = {t.name.split("_onto_")[1].rsplit("_", 1)[0] for t in family if t.skill == "slide"}
+    assert patches == set(moving.PATCH_KINDS)
 
 
 @pytest.mark.parametrize("bad", [0, -1, True, 1.5])

@@ -2,7 +2,7 @@
 
 The prior that DemoDiffusion refines with must meet the paper's eight tasks
 (`sim.tasks`) as unseen tasks, the way Pi-0 met them. This package makes the tasks it
-trains on instead: variants of seven skills a DROID-like prior knows,
+trains on instead: variants of eight skills a DROID-like prior knows,
 
 - close_lid: chests, boxes, cases, trunks (a lid on a horizontal hinge);
 - close_door: cabinets, cupboards, safes, lockers (a door on a vertical hinge, on
@@ -12,11 +12,13 @@ trains on instead: variants of seven skills a DROID-like prior knows,
 - place: mugs, cups, pots, jars put on trays, mats, boards, coasters;
 - pick: blocks, cubes, cans, bricks pinched from above and lifted;
 - push: blocks, cubes, pucks, boxes pushed left, right or forward with closed fingers;
+- slide: toolboxes, lunchboxes, caddies slid by their top handle onto a mat, towel or
+  rug on the left or right;
 
 with sizes, proportions, masses, hinge friction, colours, positions and directions
 drawn per variant, and prompts from templates ("close the red chest", "shut the
 cupboard door", "drag the green crate to the left", "put the mug on the tray").
-Each variant of the first five is an instance of a paper task's class
+Each variant of close_lid, close_door, drag, wipe, place and slide is an instance of a paper task's class
 (`skills.variant.SkillVariant`), so its scene, success check and scripted expert are
 that task's machinery; pick and push have their own small task classes over one
 loose block (`skills.blocks`), as no paper task grasps or pushes a plain block. Every
@@ -34,6 +36,8 @@ Held out (the exclusion rule; `tests/sim/test_skills.py` checks it)
    (`SkillVariant.signatures`: container depth, width, height and lid length against
    the laptop; body depth, width, height and door width against the microwave;
    length, width, height against the basket; the three sizes against the tissue;
+   body length, width and height with the handle against the iron, and the patch's
+   size against the curtain's;
    vessel radius and height against the bowl and target sizes against the stove;
    for pick and push, the block's bounding box against the nearest paper object's,
    the bear's and the iron's).

@@ -8,7 +8,7 @@ import numpy as np
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.skills.blocks import sample_pick, sample_push
 from demodiffusion_core.sim.skills.hinged import sample_close_door, sample_close_lid
-from demodiffusion_core.sim.skills.moving import sample_drag, sample_wipe
+from demodiffusion_core.sim.skills.moving import sample_drag, sample_slide, sample_wipe
 from demodiffusion_core.sim.skills.placing import sample_place
 from demodiffusion_core.sim.skills.variant import SkillVariant
 from demodiffusion_core.sim.task import Task
@@ -22,6 +22,7 @@ SKILL_SAMPLERS: dict[str, Callable[[np.random.Generator, int], SkillVariant]] = 
     "place": sample_place,
     "pick": sample_pick,
     "push": sample_push,
+    "slide": sample_slide,
 }
 
 #: Words naming the paper tasks' objects: no family prompt contains one.

@@ -81,6 +81,7 @@ class IronGeometry:
             contact priority 1, so this is the coefficient against the table.
         handle_friction: friction of the handle geom (against the finger pads MuJoCo
             takes the larger of the two values).
+        rgba, handle_rgba: colours of the body and of the handle (RGBA in [0, 1]).
     """
 
     base: tuple[float, float, float] = (0.16, 0.08, 0.035)
@@ -90,6 +91,8 @@ class IronGeometry:
     handle_mass: float = 0.08
     soleplate_friction: tuple[float, float, float] = (0.3, 0.005, 0.0001)
     handle_friction: tuple[float, float, float] = (1.0, 0.01, 0.0001)
+    rgba: tuple[float, float, float, float] = (0.85, 0.15, 0.2, 1.0)
+    handle_rgba: tuple[float, float, float, float] = (0.2, 0.2, 0.25, 1.0)
 
     @property
     def grasp_z(self) -> float:
@@ -128,7 +131,7 @@ class IronRight(Task):
 
     Class attributes (metres, radians, seconds):
         nominal_iron_xy, nominal_curtain_xy: footprint centres in the demo scene.
-        curtain_size: (x, y) size of the curtain patch.
+        curtain_size: (x, y) size of the curtain patch; curtain_rgba: its colour.
         region_half, yaw_half: the iron's placement region (half-size in x and y)
             and yaw half-range at spread 1 (like the paper's taped area).
         curtain_jitter: half-size of the curtain's placement region at spread 1.
@@ -150,6 +153,7 @@ class IronRight(Task):
     nominal_iron_xy: ClassVar[tuple[float, float]] = (0.50, 0.0)
     nominal_curtain_xy: ClassVar[tuple[float, float]] = (0.50, -0.25)
     curtain_size: ClassVar[tuple[float, float]] = (0.30, 0.20)
+    curtain_rgba: ClassVar[tuple[float, float, float, float]] = (0.55, 0.75, 0.95, 1.0)
     region_half: ClassVar[float] = 0.05
     yaw_half: ClassVar[float] = 0.3
     curtain_jitter: ClassVar[float] = 0.02
@@ -204,6 +208,7 @@ class IronRight(Task):
         curtain = layout.placement(CURTAIN)
         g = self.geometry
         curtain_size = self.curtain_size
+        curtain_rgba = self.curtain_rgba
 
         def add_curtain(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             thickness = 0.001
@@ -214,19 +219,19 @@ class IronRight(Task):
             body.add_geom(
                 name=f"{CURTAIN}_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
                 size=[curtain_size[0] / 2, curtain_size[1] / 2, thickness / 2], pos=[0.0, 0.0, thickness / 2],
-                rgba=[0.55, 0.75, 0.95, 1.0], contype=CURTAIN_COLLISION_BIT, conaffinity=CURTAIN_COLLISION_BIT,
+                rgba=list(curtain_rgba), contype=CURTAIN_COLLISION_BIT, conaffinity=CURTAIN_COLLISION_BIT,
             )
 
         def add_iron(spec: mujoco.MjSpec, config: SceneConfig) -> None:
             pos = (iron.pos[0], iron.pos[1], config.table.top_z + iron.pos[2])
             body = add_free_box(
                 spec, IRON, g.base, pos, mass=g.base_mass, quat_wxyz=yaw_quat(iron.yaw),
-                rgba=(0.85, 0.15, 0.2, 1.0), friction=g.soleplate_friction, condim=config.contact_condim,
+                rgba=g.rgba, friction=g.soleplate_friction, condim=config.contact_condim,
             )
             sole = body.geoms[0]
             sole.pos = [0.0, 0.0, g.base[2] / 2]
             sole.priority = 1  # its low friction wins against the table
-            handle = dict(type=mujoco.mjtGeom.mjGEOM_BOX, rgba=[0.2, 0.2, 0.25, 1.0],
+            handle = dict(type=mujoco.mjtGeom.mjGEOM_BOX, rgba=list(g.handle_rgba),
                           friction=list(g.handle_friction), condim=config.contact_condim)
             body.add_geom(name=f"{IRON}_handle", size=[v / 2 for v in g.handle],
                           pos=[0.0, 0.0, g.base[2] + g.handle[2] / 2], mass=g.handle_mass, **handle)
