@@ -175,3 +175,24 @@ def test_teleop_and_episode_routes_need_the_token_when_one_is_set(service):
             assert r.status_code == 401 and r.json()["error"] == "unauthorized", path
         r = c.get("/api/episodes", headers={"Authorization": "Bearer s3cret"})
         assert r.status_code == 200 and r.json() == []
+
+
+def test_assist_refines_the_live_chunk_before_sending(client, service, tmp_path):
+    """With noise_level k > 0 each engaged tick refines the (H, 8) retargeted chunk with
+    the policy (the injected tiny one) and sends the refined chunk's first action."""
+    from demodiffusion_core.logs.rollout_log import read_rollout_log
+
+    sid = _start(client, noise_level=0.4)
+    pose = np.array(client.get(f"/api/teleop/{sid}").json()["tcp_pose"])
+    _stream(client, sid, pose, 1.5)
+    info = client.post(f"/api/teleop/{sid}/stop").json()
+    assert info["noise_level"] == 0.4 and info["plan_ms_mean"] is not None
+    log = read_rollout_log(service.episodes.mcap_path(info["episode_id"]))
+    assert log.rollout.method == "demodiffusion" and log.rollout.noise_level == 0.4
+    refined = [p for p in log.plans if len(p.retargeted) == 10]  # engaged ticks
+    assert refined, "no engaged tick"
+    vmax = PandaModel().limits.velocity * 0.5  # the controller's engaged velocity limit
+    for p in refined:
+        assert not np.allclose(p.refined, p.retargeted)  # the policy changed the chunk
+        np.testing.assert_allclose(p.executed[0, :7], np.clip(p.refined[0, :7], -vmax, vmax), atol=1e-9)
+        assert p.executed[0, 7] == float(p.refined[0, 7] >= 0.5)
