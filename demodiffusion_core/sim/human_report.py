@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from demodiffusion_core.demo import RobotDemo, retarget_to_robot
+from demodiffusion_core.demo import RobotDemo
 from demodiffusion_core.retarget.gripper import retarget
 from demodiffusion_core.sim.expert import densify
 from demodiffusion_core.sim.human import HumanDemo, HumanDemoParams, synthesize_demo
 from demodiffusion_core.sim.task import Layout, Task, TaskEnv
-from demodiffusion_core.types import PANDA_TOOL_OFFSET, RetargetParams
+from demodiffusion_core.types import RetargetParams
+
+#: The Panda tool offset (`types.PANDA_TOOL_OFFSET`), repeated here only as a default
+#: argument; `evaluation_report` does not use it (it takes the harness's own demo).
+_PANDA_TOOL_OFFSET = (0.0, 0.0, 0.12)
 
 #: Rate at which the expert's path is densified for the nearest-point distances.
 EXPERT_PATH_HZ = 60.0
@@ -79,7 +83,7 @@ def task_human_demo(task: Task, params: HumanDemoParams | None = None, seed: int
 
 
 def compare_to_expert(task: Task, params: HumanDemoParams | None = None, *, seed: int = 0,
-                      tool_offset: tuple[float, float, float] = PANDA_TOOL_OFFSET) -> dict:
+                      tool_offset: tuple[float, float, float] = _PANDA_TOOL_OFFSET) -> dict:
     """Retargeted-human TCP path against the expert's TCP path, in the demo's scene.
 
     Returns:
@@ -118,19 +122,26 @@ def kinematic_success(task_name: str, demo: RobotDemo, episodes: int, base_seed:
     return out
 
 
-def before_after(task: Task, episodes: int = 4, seed: int = 0) -> dict:
-    """The robot-plan human retargeted with its own grasp point (before issue 12)
-    against the person retargeted with `PANDA_TOOL_OFFSET` (after): path deviation
-    and kinematic success on `episodes` evaluation scenes."""
-    rows = {}
-    for label, params, offset in (
-        ("before", HumanDemoParams(strategy="robot_plan"), tuple(HumanDemoParams().grasp_point())),
-        ("after", HumanDemoParams(), PANDA_TOOL_OFFSET),
-    ):
-        row = compare_to_expert(task, params, seed=seed, tool_offset=offset)
-        demo = task_human_demo(task, params, seed)
-        robot = retarget_to_robot(demo.hand, RetargetParams(tool_offset=tuple(offset)))
-        wins = kinematic_success(task.name, robot, episodes)
-        row["kinematic_success"] = f"{sum(wins)}/{len(wins)}"
-        rows[label] = row
-    return rows
+def path_report(task: Task, demo: RobotDemo, layout: Layout) -> dict:
+    """The retargeted TCP path of `demo` against the expert's path in `layout`, mm."""
+    tcp = np.asarray(demo.retargeted.tcp_poses)[:, :3, 3]
+    d = nearest_distances(tcp, expert_tcp_path(task, layout))
+    back = nearest_distances(expert_task_path(task, layout), tcp)
+    return {"deviation_mm": {"median": float(np.median(d) * 1000), "max": float(d.max() * 1000)},
+            "expert_to_human_max_mm": float(back.max() * 1000),
+            "closed_fraction": float(np.mean(demo.retargeted.closed))}
+
+
+def evaluation_report(task: Task, episodes: int = 4, base_seed: int = 0) -> dict:
+    """The evaluation's own demo of `task` (`evaluation.harness.task_demo`: whatever
+    human and tool offset the code base defines) measured against the expert's path
+    in its nominal scene, and the kinematic method's success on the first `episodes`
+    evaluation scenes. Written to work on the code before issue 12 too, for the
+    before/after figures of docs/human-model.md."""
+    from demodiffusion_core.evaluation.harness import task_demo
+
+    demo = task_demo(task.name)
+    row = {"task": task.name} | path_report(task, demo, task.nominal_layout())
+    wins = kinematic_success(task.name, demo, episodes, base_seed)
+    row["kinematic_success"] = [int(w) for w in wins]
+    return row
