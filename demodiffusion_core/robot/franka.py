@@ -271,6 +271,17 @@ class _FrankyArm:
         while self.clock() < robot_time:
             time.sleep(0.002)
 
+    def _join(self, timeout: float) -> bool:
+        """Wait for the running motion to end (True when none runs). A motion that a stop
+        (halt, e-stop) preempted is reported by franky as preempted: that is an end."""
+        franky = _franky()
+        try:
+            return bool(self.robot.join_motion(timeout=timeout))
+        except franky.ControlException as exc:
+            if "preempted" not in str(exc):
+                raise
+            return True
+
     def _move(self, motion: Any) -> None:
         """Send a motion asynchronously. After a stop (halt, watchdog) franky reports the
         stopped motion as preempted on the next command: that one is sent again."""
@@ -306,9 +317,9 @@ class _FrankyArm:
         try:
             # franky cannot switch motion types while one runs: let the last velocity command
             # end (it lasts `motion_periods`), then move
-            self.robot.join_motion(timeout=5.0)
+            self._join(5.0)
             self._move(franky.JointMotion(np.asarray(q, dtype=np.float64), relative_dynamics_factor=self.config.start_speed))
-            while not self.robot.join_motion(timeout=0.05):
+            while not self._join(0.05):
                 if self._stop.is_set():
                     break
             self._settle(q)
