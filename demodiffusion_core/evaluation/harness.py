@@ -2,8 +2,9 @@
 
 Protocol (identical across methods):
 - one synthetic human demo per task, recorded in the task's nominal scene with the
-  default human and capture model ("human" seed stream, seed 0), retargeted with the
-  tool offset of the human's nominal grasp point (with `keypoint_shift_m`, that demo
+  default human and capture model ("human" seed stream, seed 0; a person doing the task,
+  docs/human-model.md), retargeted with the one Panda tool offset
+  (`types.PANDA_TOOL_OFFSET`, via `sim.human.retarget_tool_offset`) (with `keypoint_shift_m`, that demo
   shifted in a new random direction for every evaluation episode);
 - evaluation episodes place the objects at random within the task's evaluation region
   (spread 1, the paper's taped area) with 2 distractors, from the "eval" seed stream;
