@@ -23,7 +23,7 @@ import numpy as np
 PROMPT = "close the laptop"
 
 
-def _best_pair(local, remote, repeats: int) -> tuple[float, float]:  # noqa: ANN001
+def _best_pair(local, remote, repeats: int) -> tuple[float, float]:
     """Best-of-`repeats` seconds of each, measured alternately (the load on a shared
     machine then hits both alike), after one warm-up call each."""
     local(), remote()
@@ -71,10 +71,10 @@ def run(repeats: int = 5, threads: int = 1) -> dict:
     try:
         with RemotePolicy(url) as remote:
             for name, o, a, k in cases:
-                def local(o=o, a=a, k=k) -> None:  # noqa: ANN001
+                def local(o=o, a=a, k=k) -> None:
                     policy.sample(o, PROMPT, init_actions=a, noise_level=k, generator=torch.Generator().manual_seed(0))
 
-                def wire(o=o, a=a, k=k) -> None:  # noqa: ANN001
+                def wire(o=o, a=a, k=k) -> None:
                     remote.sample(o, PROMPT, init_actions=a, noise_level=k, generator=torch.Generator().manual_seed(0))
 
                 t_local, t_remote = _best_pair(local, wire, repeats)

@@ -24,7 +24,11 @@ import torch
 
 from demodiffusion_core.errors import DemoDiffusionError
 from demodiffusion_core.interop import msgpack_numpy
-from demodiffusion_core.interop.openpi_protocol import PolicySpec, parse_infer_request, server_metadata
+from demodiffusion_core.interop.openpi_protocol import (
+    PolicySpec,
+    parse_infer_request,
+    server_metadata,
+)
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +78,7 @@ class PolicyServer:
         """Serve until `close` (or Ctrl-C)."""
         self._bind().serve_forever()
 
-    def start(self) -> "PolicyServer":
+    def start(self) -> PolicyServer:
         """Serve in a background thread (tests, benchmarks); returns self."""
         self._bind()
         self._thread = threading.Thread(target=self.serve_forever, name="policy-server", daemon=True)
@@ -90,7 +94,7 @@ class PolicyServer:
         if self._thread is not None:
             self._thread.join(timeout=10)
 
-    def __enter__(self) -> "PolicyServer":
+    def __enter__(self) -> PolicyServer:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -112,14 +116,14 @@ class PolicyServer:
         return {"actions": actions if req.batched else actions[0], "noise_level": req.noise_level,
                 "denoising_steps": steps, "server_timing": {"infer_ms": infer_ms}}
 
-    def _handle(self, ws) -> None:  # noqa: ANN001 - websockets ServerConnection
+    def _handle(self, ws) -> None:
         self._connections.add(ws)
         try:
             self._serve_connection(ws)
         finally:
             self._connections.discard(ws)
 
-    def _serve_connection(self, ws) -> None:  # noqa: ANN001
+    def _serve_connection(self, ws) -> None:
         from websockets.exceptions import ConnectionClosed
 
         if not _send(ws, msgpack_numpy.packb(self.metadata)):
@@ -137,7 +141,7 @@ class PolicyServer:
                 if not _send(ws, f"bad request: {exc}"):
                     return
                 continue
-            except Exception:  # noqa: BLE001 - the policy itself failed: report it, drop this connection
+            except Exception:  # the policy itself failed: report it, drop this connection
                 log.exception("policy server: inference failed")
                 _send(ws, traceback.format_exc())
                 ws.close(code=1011, reason="Internal server error. Traceback included in previous frame.")
@@ -146,7 +150,7 @@ class PolicyServer:
                 return
 
 
-def _send(ws, data) -> bool:  # noqa: ANN001
+def _send(ws, data) -> bool:
     from websockets.exceptions import ConnectionClosed
 
     try:
@@ -156,7 +160,7 @@ def _send(ws, data) -> bool:  # noqa: ANN001
         return False
 
 
-def _health_check(connection, request):  # noqa: ANN001, ANN202 - websockets' process_request hook
+def _health_check(connection, request):  # websockets' process_request hook
     if request.path == "/healthz":
         return connection.respond(http.HTTPStatus.OK, "OK\n")
     return None

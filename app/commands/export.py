@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     y.set_defaults(func=run_import)
 
 
-def _episodes_of(data: Path, videos: bool):  # noqa: ANN202 - generator of RobotEpisode
+def _episodes_of(data: Path, videos: bool):
     from demodiffusion_core.interop.lerobot import RobotEpisode
     from demodiffusion_core.policy.data import episode_files
 
@@ -119,7 +119,7 @@ def run_import(args: argparse.Namespace) -> int:
         atomic_write(out / name, lambda f, a=arrays: np.savez_compressed(f, **a))
         entries.append({"file": name, "task": task, "steps": ep.num_frames, "prompt": ep.prompt})
     manifest = {"format": "demodiffusion-sim-dataset", "format_version": 1, "source": f"lerobot:{args.dir}",
-                "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "rate_hz": 15.0,
+                "created_utc": datetime.now(UTC).isoformat(timespec="seconds"), "rate_hz": 15.0,
                 "steps": int(sum(x["steps"] for x in entries)), "episodes": entries}
     atomic_write(out / "manifest.json", lambda f: f.write(json.dumps(manifest, indent=2).encode()))
     result = {"out": str(out), "episodes": len(entries), "frames": int(sum(x["steps"] for x in entries)),

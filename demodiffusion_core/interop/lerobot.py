@@ -34,9 +34,9 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -164,7 +164,7 @@ def feature_stats(values: np.ndarray) -> dict[str, list]:
     out = {"min": v.min(0), "max": v.max(0), "mean": v.mean(0), "std": v.std(0)}
     out.update({f"q{int(round(q * 100)):02d}": np.quantile(v, q, axis=0) for q in QUANTILES})
     stats = {k: np.asarray(x).reshape(shape).tolist() for k, x in out.items()}
-    stats["count"] = [int(len(values))]
+    stats["count"] = [len(values)]
     return stats
 
 
@@ -185,7 +185,7 @@ def _merge_stats(parts: list[tuple[dict, int]]) -> dict:
     return out
 
 
-def _arrow_type(dtype: str, dim: int):  # noqa: ANN202
+def _arrow_type(dtype: str, dim: int):
     import pyarrow as pa
 
     return pa.list_(pa.field("item", pa.from_numpy_dtype(np.dtype(dtype))), dim)  # HF datasets' Sequence(length=dim)
@@ -411,7 +411,7 @@ def read_episodes(
         if n != int(row["length"]):
             raise DemoFormatError(f"{root}: episode {e} has {n} frames in data/, its metadata says {int(row['length'])}")
 
-        def col(key: str) -> np.ndarray:
+        def col(key: str, rows=rows) -> np.ndarray:  # noqa: ANN001 - this episode's rows
             return np.stack(rows[key].to_numpy()).astype(np.float64)
 
         state = col("observation.state")
@@ -427,7 +427,7 @@ def read_episodes(
             path = root / info["video_path"].format(video_key=key, chunk_index=int(row[f"videos/{key}/chunk_index"]),
                                                     file_index=int(row[f"videos/{key}/file_index"]))
             start = float(row[f"videos/{key}/from_timestamp"])
-            images[key[len(IMAGE_PREFIX):] if key.startswith(IMAGE_PREFIX) else key] = read_frames(path, start, n, fps)
+            images[key.removeprefix(IMAGE_PREFIX)] = read_frames(path, start, n, fps)
         ti = int(rows["task_index"].iloc[0])
         extra = {k.split("/", 1)[1]: str(row[k]) for k in row.index if str(k).startswith("demodiffusion/")}
         yield RobotEpisode(q=q, dq=dq, gripper_opening=grip, tcp_pose=tcp, object_state=col("observation.environment_state"),

@@ -27,8 +27,9 @@ The metadata sent on connect holds at least `REQUIRED_METADATA`.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -70,7 +71,7 @@ class PolicySpec:
     batched: bool = False
 
     @classmethod
-    def from_metadata(cls, metadata: Any) -> "PolicySpec":
+    def from_metadata(cls, metadata: Any) -> PolicySpec:
         if not isinstance(metadata, Mapping):
             raise ValidationError(f"metadata: a {type(metadata).__name__}, expected a dict")
         missing = [k for k in REQUIRED_METADATA if k not in metadata]

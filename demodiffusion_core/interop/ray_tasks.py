@@ -17,7 +17,8 @@ file, README "Updating the lock").
 from __future__ import annotations
 
 import os
-from typing import Callable, Iterator, Sequence, TypeVar
+from collections.abc import Callable, Iterator, Sequence
+from typing import TypeVar
 
 J = TypeVar("J")
 R = TypeVar("R")

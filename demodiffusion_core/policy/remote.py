@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -87,7 +88,11 @@ class RemotePolicy:
     # ------------------------------------------------------------------ connection
 
     def _connect(self) -> dict:
-        from websockets.exceptions import InvalidHandshake, InvalidURI, WebSocketException
+        from websockets.exceptions import (
+            InvalidHandshake,
+            InvalidURI,
+            WebSocketException,
+        )
         from websockets.sync.client import connect
 
         from demodiffusion_core.interop import msgpack_numpy
@@ -127,7 +132,7 @@ class RemotePolicy:
         with self._lock:
             self._drop()
 
-    def __enter__(self) -> "RemotePolicy":
+    def __enter__(self) -> RemotePolicy:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -20,11 +20,13 @@ import sys
 import numpy as np
 
 
-def _dataset(root: str):  # noqa: ANN202
+def _dataset(root: str):
     try:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # lerobot
     except ImportError:
-        from ledataset.datasets.lerobot_dataset import LeRobotDataset  # lerobot-dataset (standalone)
+        from ledataset.datasets.lerobot_dataset import (
+            LeRobotDataset,  # lerobot-dataset (standalone)
+        )
     return LeRobotDataset
 
 

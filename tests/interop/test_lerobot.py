@@ -12,16 +12,16 @@ import pytest
 pytest.importorskip("pyarrow")
 pytest.importorskip("av")
 
-from app.cli import main  # noqa: E402
-from demodiffusion_core.errors import DemoFormatError, ValidationError  # noqa: E402
-from demodiffusion_core.interop.lerobot import (  # noqa: E402
+from app.cli import main
+from demodiffusion_core.errors import DemoFormatError, ValidationError
+from demodiffusion_core.interop.lerobot import (
     RobotEpisode,
     matrix_from_ee_pose,
     quat_wxyz_from_matrix,
     read_episodes,
     write_dataset,
 )
-from tests.policy.conftest import write_dataset as write_toy_dataset  # noqa: E402
+from tests.policy.conftest import write_dataset as write_toy_dataset
 
 
 def _episode(rng: np.random.Generator, n: int, prompt: str, cameras: tuple[str, ...] = ()) -> RobotEpisode:
@@ -102,9 +102,11 @@ def test_videos_round_trip_through_pyav(tmp_path: Path) -> None:
     path = tmp_path / "lr/videos/observation.images.exterior/chunk-000/file-000.mp4"
     with av.open(str(path)) as c:
         assert c.streams.video[0].frames in (0, 15) and sum(1 for _ in c.decode(video=0)) == 15
-    episodes = json.loads(json.dumps(
-        __import__("pandas").read_parquet(tmp_path / "lr/meta/episodes").to_dict("list"), default=float))
-    assert episodes["videos/observation.images.wrist/from_timestamp"] == [0.0, 9 / 15]
+    import pandas as pd
+
+    episodes = pd.read_parquet(tmp_path / "lr/meta/episodes")
+    np.testing.assert_allclose(episodes["videos/observation.images.wrist/from_timestamp"], [0.0, 9 / 15])
+    np.testing.assert_allclose(episodes["videos/observation.images.wrist/to_timestamp"], [9 / 15, 15 / 15])
     back = list(read_episodes(tmp_path / "lr"))
     for a, b in zip(eps, back):
         for cam in ("exterior", "wrist"):
@@ -144,7 +146,7 @@ def test_import_refuses_missing_features_by_name(tmp_path: Path) -> None:
         list(read_episodes(tmp_path / "lr"))
 
 
-def test_cli_export_then_import_is_a_training_dataset(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_cli_export_then_import_is_a_training_dataset(tmp_path: Path, capsys) -> None:
     from demodiffusion_core.policy.data import load_windows
     from demodiffusion_core.robot.model import PandaModel
 

@@ -54,7 +54,7 @@ def _run(*args: str) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 
-def _episodes():  # noqa: ANN202
+def _episodes():
     from tests.interop.test_lerobot import _episode
 
     rng = np.random.default_rng(5)

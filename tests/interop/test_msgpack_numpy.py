@@ -27,7 +27,7 @@ def _message() -> dict:
     }
 
 
-def _assert_same(a, b) -> None:  # noqa: ANN001
+def _assert_same(a, b) -> None:
     if isinstance(a, dict):
         assert set(a) == set(b)
         for k in a:

@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 import torch
 
-from demodiffusion_core.policy.remote import RemotePolicy, RemotePolicyError, open_policy, seed_from
+from demodiffusion_core.policy.remote import (
+    RemotePolicy,
+    RemotePolicyError,
+    open_policy,
+    seed_from,
+)
 from demodiffusion_core.refine import refine
 from server.policy_server import PolicyServer
 
@@ -43,7 +48,7 @@ def inputs(policy):
     return obs, chunk
 
 
-def _local(policy, obs, seed, **kw):  # noqa: ANN001, ANN202
+def _local(policy, obs, seed, **kw):
     return policy.sample(obs, PROMPT, generator=torch.Generator().manual_seed(seed), **kw)[0]
 
 
@@ -135,10 +140,10 @@ def test_non_msgpack_frames_are_refused(server, inputs) -> None:
 class _SlowPolicy:
     """The real policy behind a delay (a busy or stuck GPU)."""
 
-    def __init__(self, policy, delay: float) -> None:  # noqa: ANN001
+    def __init__(self, policy, delay: float) -> None:
         self.policy, self.delay, self.config, self.num_parameters = policy, delay, policy.config, policy.num_parameters
 
-    def sample(self, *args, **kwargs):  # noqa: ANN002, ANN003, ANN201
+    def sample(self, *args, **kwargs):
         time.sleep(self.delay)
         return self.policy.sample(*args, **kwargs)
 
@@ -187,7 +192,7 @@ def test_executor_stops_when_the_server_goes_away(policy) -> None:
     config = ExecutorConfig(method="demodiffusion", noise_level=0.2, seed=0, horizon=policy.config.horizon)
     steps, replans = [], []
 
-    def on_replan(record) -> None:  # noqa: ANN001
+    def on_replan(record) -> None:
         replans.append(record)
         if len(replans) == 1:
             threading.Thread(target=srv.close).start()  # goes away while the first chunk runs
