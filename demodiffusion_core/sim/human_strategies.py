@@ -12,6 +12,8 @@ person's pace (minimum jerk, peak wrist speed) and adds the capture model.
 
 Nothing here reads the expert plan or the gripper geometry, and nothing was chosen to
 make any method succeed or fail; the numbers are a person's (sources next to them).
+Two postures (the microwave's, the bear's) were changed after a first result was seen;
+docs/human-model.md gives the reason and both results.
 The hand follows the object through the task's motion (the lid's arc, the door's arc,
 the drag, the carry), so the hand path does pass where the object must be pushed or
 carried; whether the *robot* then succeeds from the retargeted hand is what the
@@ -462,7 +464,7 @@ class WipeTableHuman(HumanStrategy):
 
 
 class PickBearHuman(HumanStrategy):
-    """A whole-hand grasp around the doll's neck from the front, lifting it."""
+    """A whole-hand grasp around the doll's neck, as around a bottle, lifting it."""
 
     task_name = "pick_bear"
     hand_point = "power"
