@@ -799,8 +799,11 @@ class StudioService:
                                        code_version=self._version or "", horizon=config.horizon,
                                        open_loop=config.open_loop,
                                        extra=(("robot", request.robot), ("rollout_id", rollout_id)))
+            from server.world_source import SimWorld
+
+            world = None if real else SimWorld(env)  # the simulated objects' poses in the log (a real robot has none)
             with RolloutLogger(mcap, metadata=metadata, model=solver.model, env=env, demo=d.robot_demo, hand=d.hand,
-                               image_every=0 if real else self.config.image_every) as logger:
+                               image_every=0 if real else self.config.image_every, world=world) as logger:
                 def on_step(obs: object) -> None:
                     nonlocal steps
                     ctx.check_cancelled()

@@ -59,6 +59,22 @@ def segments(points: np.ndarray) -> np.ndarray:
     return np.stack([p[:-1], p[1:]], axis=1) if len(p) > 1 else np.zeros((0, 2, 3), np.float32)
 
 
+def _pose_matrix(position: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quat_wxyz, dtype=np.float64))
+    T[:3, :3], T[:3, 3] = mat.reshape(3, 3), position
+    return T
+
+
+def _in_body(p, T_world_body: np.ndarray):  # noqa: ANN001, ANN202 - a geoms.Primitive
+    """The primitive with its pose expressed in its body's frame."""
+    import dataclasses
+
+    local = np.linalg.inv(T_world_body) @ _pose_matrix(p.position, p.quat_wxyz)
+    return dataclasses.replace(p, position=local[:3, 3].copy(), quat_wxyz=_quat_wxyz(local[:3, :3]))
+
+
 def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
     quat = np.empty(4)
     mujoco.mju_mat2Quat(quat, np.asarray(rotation, dtype=np.float64).ravel())
@@ -79,6 +95,9 @@ class StudioScene:
         self._lock = threading.RLock()
         self._track: Track | None = None
         self._task_nodes: list[viser.SceneNodeHandle] = []
+        self._body_nodes: dict[str, viser.SceneNodeHandle] = {}
+        #: body -> (4, 4) world pose drawn now (for tests).
+        self.object_poses_shown: dict[str, np.ndarray] = {}
         self._camera_nodes: list[viser.SceneNodeHandle] = []
         self.refined_points = np.zeros((0, 2, 3), np.float32)
         self.redraws = 0
@@ -139,14 +158,38 @@ class StudioScene:
             env.reset()
             primitives = scene_primitives(env.model, env.data)
             rig = rig_from_model(env.model, env.data)
+            bodies = {p.body: _pose_matrix(env.data.xpos[env.model.body(p.body).id],
+                                           env.data.xquat[env.model.body(p.body).id]) for p in primitives}
         finally:
             env.close()
         with self._lock, self._server.atomic():
             for node in self._task_nodes:
                 node.remove()
-            self._task_nodes = add_primitives(self._scene, "/task", primitives)
+            # One frame per body at its pose, its geoms inside at their pose in the body:
+            # a replay moves the bodies (`set_object_poses`), the lid turns with its frame.
+            self._task_nodes, self._body_nodes = [], {}
+            for body, T in bodies.items():
+                frame = self._scene.add_frame(f"/task/{body}", show_axes=False, position=tuple(T[:3, 3]),
+                                              wxyz=tuple(_quat_wxyz(T[:3, :3])))
+                self._task_nodes.append(frame)
+                self._body_nodes[body] = frame
+                local = [_in_body(p, T) for p in primitives if p.body == body]
+                self._task_nodes.extend(add_primitives(self._scene, f"/task/{body}", local))
         self.task_primitives = len(primitives)
+        self.object_poses_shown = {b: T.copy() for b, T in bodies.items()}
         return rig
+
+    def set_object_poses(self, poses: dict[str, np.ndarray]) -> None:
+        """Move the task's bodies to world poses (body -> (4, 4)); unknown bodies are skipped."""
+        with self._lock, self._server.atomic():
+            for body, T in poses.items():
+                node = self._body_nodes.get(body)
+                if node is None:
+                    continue
+                T = np.asarray(T, dtype=np.float64)
+                node.position = tuple(T[:3, 3])
+                node.wxyz = tuple(_quat_wxyz(T[:3, :3]))
+                self.object_poses_shown[body] = T.copy()
 
     def show_rig(self, rig: CameraRig | None, scale: float = 0.12) -> None:
         """Draw each camera of `rig` as a frustum with its name (none when rig is None)."""
@@ -220,7 +263,7 @@ class StudioScene:
                 node.visible = False
             for node in self._task_nodes:
                 node.remove()
-            self._task_nodes = []
+            self._task_nodes, self._body_nodes = [], {}
         self.hide_refined()
         self.set_track(None)
 
@@ -260,6 +303,8 @@ class StudioScene:
                 self._tcp.position = tuple(track.tcp[i])
                 self._tcp.visible = True
                 self._draw_hand(None if track.hand is None else track.hand[i])
+                if track.objects:
+                    self.set_object_poses({body: poses[i] for body, poses in track.objects.items()})
             return i
 
     def show_live(self, q: np.ndarray, finger_m: float, executed_tcp: np.ndarray, executed_closing: np.ndarray) -> None:

@@ -30,6 +30,8 @@ class Track:
         finger: (T,) finger position per finger, metres in [0, 0.04] (0 = closed).
         tcp: (T, 3) TCP positions, metres.
         hand: (T, 21, 3) hand keypoints (NaN where not measured), or None.
+        objects: body -> (T, 4, 4) world poses of the task's objects (a replayed
+            rollout's log), or None (a demo: the objects stay where the scene put them).
     """
 
     label: str
@@ -38,6 +40,7 @@ class Track:
     finger: np.ndarray
     tcp: np.ndarray
     hand: np.ndarray | None = None
+    objects: dict[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         ts = as_array("timestamps", self.timestamps, (None,))
@@ -53,6 +56,9 @@ class Track:
             if hand.shape != (len(ts), 21, 3):
                 raise ValidationError(f"hand: shape {hand.shape}, expected ({len(ts)}, 21, 3)")
             object.__setattr__(self, "hand", hand)
+        for body, poses in (self.objects or {}).items():
+            if np.shape(poses) != (len(ts), 4, 4):
+                raise ValidationError(f"objects[{body!r}]: shape {np.shape(poses)}, expected ({len(ts)}, 4, 4)")
         same_length(names, arrays)
         for name, value in zip(names, arrays):
             object.__setattr__(self, name, value)

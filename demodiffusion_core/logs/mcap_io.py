@@ -198,13 +198,19 @@ def color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
 
 
 def scene_entity(entity_id: str, log_time_ns: int, frame_id: str, *, spheres: list[dict] | None = None,
-                 lines: list[dict] | None = None, metadata: Mapping[str, str] | None = None) -> dict:
-    """A `foxglove.SceneEntity` with every primitive array present (empty where unused)."""
+                 lines: list[dict] | None = None, metadata: Mapping[str, str] | None = None,
+                 frame_locked: bool = False, **others: list[dict]) -> dict:
+    """A `foxglove.SceneEntity` with every primitive array present (empty where unused);
+    `others` fills the other primitive arrays (cubes, cylinders, triangles, texts, ...)."""
+    unknown = set(others) - set(_OTHER_PRIMITIVES)
+    if unknown:
+        raise McapLogError(f"scene entity {entity_id!r}: unknown primitives {sorted(unknown)}; expected "
+                           f"spheres, lines or {', '.join(_OTHER_PRIMITIVES)}")
     entity = {"timestamp": timestamp(log_time_ns), "frame_id": frame_id, "id": entity_id,
-              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": bool(frame_locked),
               "metadata": [{"key": k, "value": str(v)} for k, v in (metadata or {}).items()],
               "spheres": spheres or [], "lines": lines or []}
-    entity.update({name: [] for name in _OTHER_PRIMITIVES})
+    entity.update({name: list(others.get(name) or []) for name in _OTHER_PRIMITIVES})
     return entity
 
 

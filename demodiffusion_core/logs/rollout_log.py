@@ -12,7 +12,17 @@ S = the episode's control steps and R its re-plans:
 | /camera/<name>/image     | foxglove.CompressedImage  | ceil((S + 1) / image_every) each |
 | /scene/hand              | foxglove.SceneUpdate      | S + 1 when a hand is given       |
 | /scene/paths             | foxglove.SceneUpdate      | 1 + R + 1 when finished (else 1 + R) |
+| /scene/objects           | foxglove.SceneUpdate      | 1 + 1 when finished, with a world source |
+| /objects/joints          | demodiffusion.ObjectJoints| S + 1 with a world source        |
 | /result                  | demodiffusion.Result      | 1 when finished, 0 if cut        |
+
+With a `world` source (`WorldSource`: the task's objects, from the simulator or any
+other robot environment), /tf also carries one frame per object body,
+"object/<body>" under "robot_base", and /scene/objects draws each body's geometry in
+its own frame (frame-locked entities: Foxglove moves them with /tf), so a replay shows
+the lid closing or staying open; /objects/joints has the articulations (hinge angles,
+rad; slides, m). The last /scene/objects message carries the result marker: a text
+"success" / "failure" above the scene.
 
 Metadata records: "rollout" (`RolloutMetadata`) at the start; "result" at `finish`;
 "aborted" (the error) when the `with` block exits by an exception (a cancelled job).
@@ -33,7 +43,7 @@ from collections import deque
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -118,6 +128,10 @@ SCHEMAS: dict[str, dict] = {
         "retargeted": _matrix(8, "(H, 8) chunk from the current state toward the demo"),
         "refined": _matrix(8, "(H, 8) chunk after refinement"),
         "executed": _matrix(8, "(n, 8) actions sent (gripper binarized)")}),
+    "demodiffusion.ObjectJoints": _schema("demodiffusion.ObjectJoints", "The task objects' articulations", {
+        "time": _TIME, "step": {"type": "integer", "description": "control steps taken so far"},
+        "joints": {"type": "object", "additionalProperties": {"type": "number"},
+                   "description": "joint name -> position (hinge: rad, slide: m)"}}),
     "demodiffusion.Result": _schema("demodiffusion.Result", "How the rollout ended", {
         "time": _TIME, "success": {"type": "boolean"}, "steps": {"type": "integer"},
         "replans": {"type": "integer"}, "seconds": {"type": "number", "description": "wall time of the episode"}}),
@@ -128,6 +142,47 @@ SCHEMAS: dict[str, dict] = {
 JSON_TOPICS: tuple[tuple[str, str], ...] = (
     (TOPIC_JOINTS, "demodiffusion.JointState"), (TOPIC_ACTION, "demodiffusion.Action"),
     (TOPIC_PLAN, "demodiffusion.Plan"), (TOPIC_RESULT, "demodiffusion.Result"))
+TOPIC_OBJECTS = "/scene/objects"
+TOPIC_OBJECT_JOINTS = "/objects/joints"
+#: Prefix of the object frames on /tf.
+OBJECT_FRAME_PREFIX = "object/"
+#: Entity id of the result marker on /scene/objects.
+RESULT_MARKER = "result"
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectShape:
+    """One geometric primitive of a task object, in its body's frame.
+
+    Attributes:
+        kind: "box" (size = half-extents), "sphere" (size[0] = radius), "cylinder" /
+            "capsule" (size = radius, half-length), "ellipsoid" (half-axes), "mesh".
+        size: (3,) metres, MuJoCo's convention above.
+        pose: (4, 4) in the body frame.
+        rgba: (4,) in [0, 1].
+        vertices, faces: (V, 3) metres in the shape's frame and (F, 3) indices, for meshes.
+    """
+
+    kind: str
+    size: np.ndarray
+    pose: np.ndarray
+    rgba: tuple[float, float, float, float]
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+
+
+class WorldSource(Protocol):
+    """The task objects of a robot environment, for the log (the simulator provides
+    one; the log never imports it).
+
+    `shapes()`: body name -> its shapes (called once, at the start);
+    `poses()`: body name -> (4, 4) world pose now; `joints()`: joint name -> position."""
+
+    def shapes(self) -> dict[str, list[ObjectShape]]: ...
+
+    def poses(self) -> dict[str, np.ndarray]: ...
+
+    def joints(self) -> dict[str, float]: ...
 
 
 # ------------------------------------------------------------------- metadata
@@ -234,6 +289,39 @@ def _line(points: np.ndarray, rgba: tuple[float, float, float, float], thickness
             "color": color(*rgba), "colors": [], "indices": []}
 
 
+def _pose(T: np.ndarray) -> dict:
+    T = np.asarray(T, dtype=np.float64)
+    return {"position": vector3(T[:3, 3]), "orientation": quaternion_xyzw(_quat_wxyz(T[:3, :3]))}
+
+
+def shape_primitive(shape: ObjectShape) -> tuple[str, dict]:
+    """(SceneEntity array name, Foxglove primitive) of one object shape, in its body frame.
+    A capsule is drawn as its cylinder, an ellipsoid as a scaled sphere, a mesh as triangles."""
+    rgba = color(*shape.rgba)
+    size = np.asarray(shape.size, dtype=np.float64)
+    pose = _pose(shape.pose)
+    if shape.kind == "box":
+        return "cubes", {"pose": pose, "size": vector3(2 * size), "color": rgba}
+    if shape.kind in ("sphere", "ellipsoid"):
+        axes = 2 * (size if shape.kind == "ellipsoid" else np.full(3, size[0]))
+        return "spheres", {"pose": pose, "size": vector3(axes), "color": rgba}
+    if shape.kind in ("cylinder", "capsule"):
+        r, half = float(size[0]), float(size[1]) + (float(size[0]) if shape.kind == "capsule" else 0.0)
+        return "cylinders", {"pose": pose, "size": vector3((2 * r, 2 * r, 2 * half)), "bottom_scale": 1.0,
+                             "top_scale": 1.0, "color": rgba}
+    if shape.kind == "mesh" and shape.vertices is not None and shape.faces is not None:
+        corners = np.asarray(shape.vertices, dtype=np.float64)[np.asarray(shape.faces).reshape(-1)]
+        return "triangles", {"pose": pose, "points": points3(corners), "color": rgba, "colors": [], "indices": []}
+    raise ValidationError(f"object shape: kind {shape.kind!r}, expected box, sphere, ellipsoid, cylinder, capsule or mesh")
+
+
+def _pose_matrix(translation: dict, rotation: dict) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = pin.Quaternion(rotation["w"], rotation["x"], rotation["y"], rotation["z"]).toRotationMatrix()
+    T[:3, 3] = [translation["x"], translation["y"], translation["z"]]
+    return T
+
+
 def _sphere(center: np.ndarray, diameter: float, rgba: tuple[float, float, float, float]) -> dict:
     return {"pose": {"position": vector3(center), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
             "size": vector3((diameter, diameter, diameter)), "color": color(*rgba)}
@@ -285,6 +373,8 @@ class RolloutLogger:
         env: the environment; needed for images (`env.robot.render`).
         demo: the retargeted demo (its TCP path is drawn on /scene/paths).
         hand: the demo's hand (keypoints drawn on /scene/hand, attached as .npy).
+        world: the task objects (`WorldSource`): their frames on /tf, geometry on
+            /scene/objects, articulations on /objects/joints.
         image_every, image_size, cameras, jpeg_quality: see `ImageSettings`.
         chunk_size, flush_seconds, fsync: see `McapLogWriter`.
     """
@@ -293,7 +383,7 @@ class RolloutLogger:
                  env: Any = None, demo: RobotDemo | None = None, hand: HandTrajectory | None = None,
                  image_every: int = 0, image_size: tuple[int, int] = (320, 240), cameras: Sequence[str] | None = None,
                  jpeg_quality: int = 80, chunk_size: int = 64 * 1024, flush_seconds: float = 1.0,
-                 fsync: bool = False) -> None:
+                 fsync: bool = False, world: WorldSource | None = None) -> None:
         self.images = ImageSettings(image_every, int(image_size[0]), int(image_size[1]), jpeg_quality,
                                     tuple(cameras) if cameras is not None else None)
         self._render = None
@@ -308,6 +398,7 @@ class RolloutLogger:
         self.model = model or PandaModel()
         self.demo = demo
         self.hand = hand
+        self.world = world
         self.path = Path(path)
         self._writer = McapLogWriter(self.path, chunk_size=chunk_size, flush_seconds=flush_seconds, fsync=fsync)
         self._t0_ns = time.time_ns()
@@ -337,6 +428,9 @@ class RolloutLogger:
             w.channel(TOPIC_HAND, "foxglove.SceneUpdate")
         for camera in self._cameras():
             w.channel(camera_topic(camera), "foxglove.CompressedImage")
+        if self.world is not None:
+            w.channel(TOPIC_OBJECTS, "foxglove.SceneUpdate")
+            w.channel(TOPIC_OBJECT_JOINTS, "demodiffusion.ObjectJoints", SCHEMAS["demodiffusion.ObjectJoints"])
         w.metadata("rollout", self.metadata.to_record())
         if self.hand is not None:
             buffer = io.BytesIO()
@@ -347,6 +441,17 @@ class RolloutLogger:
             entity = scene_entity(PATH_DEMO, self._t0_ns, BASE_FRAME, lines=[_line(demo_path, (0.2, 0.4, 1.0, 1.0))],
                                   metadata={"what": "the demo's retargeted TCP path"})
             w.write(TOPIC_PATHS, {"deletions": [], "entities": [entity]}, self._t0_ns)
+        if self.world is not None:
+            entities = []
+            for body, shapes in self.world.shapes().items():
+                primitives: dict[str, list[dict]] = {}
+                for shape in shapes:
+                    kind, primitive = shape_primitive(shape)
+                    primitives.setdefault(kind, []).append(primitive)
+                entities.append(scene_entity(body, self._t0_ns, OBJECT_FRAME_PREFIX + body, frame_locked=True,
+                                             spheres=primitives.pop("spheres", None), metadata={"body": body},
+                                             **primitives))
+            w.write(TOPIC_OBJECTS, {"deletions": [], "entities": entities}, self._t0_ns)
 
     # -- hooks
 
@@ -404,6 +509,12 @@ class RolloutLogger:
         transforms = [{"timestamp": stamp, "parent_frame_id": BASE_FRAME, "child_frame_id": name,
                        "translation": vector3(pose[:3, 3]), "rotation": quaternion_xyzw(_quat_wxyz(pose[:3, :3]))}
                       for name, pose in link_poses(self.model, r.q, r.gripper_opening).items()]
+        if self.world is not None:
+            transforms += [{"timestamp": stamp, "parent_frame_id": BASE_FRAME, "child_frame_id": OBJECT_FRAME_PREFIX + body,
+                            "translation": vector3(pose[:3, 3]), "rotation": quaternion_xyzw(_quat_wxyz(pose[:3, :3]))}
+                           for body, pose in self.world.poses().items()]
+            self._writer.write(TOPIC_OBJECT_JOINTS, {"time": t, "step": self._step,
+                                                     "joints": {k: float(v) for k, v in self.world.joints().items()}}, ns)
         self._writer.write(TOPIC_TF, {"transforms": transforms}, ns)
         if self.hand is not None:
             self._write_hand(min(self._step, len(self.hand.keypoints) - 1), ns)
@@ -456,6 +567,14 @@ class RolloutLogger:
         result = {"time": self._last_time, "success": bool(episode.success), "steps": int(episode.steps),
                   "replans": len(episode.replans), "seconds": float(episode.seconds)}
         self._writer.write(TOPIC_RESULT, result, ns)
+        if self.world is not None:  # the result marker, above the scene
+            text = {"pose": {"position": vector3((0.4, 0.0, 0.75)), "orientation": quaternion_xyzw((1, 0, 0, 0))},
+                    "billboard": True, "font_size": 0.06, "scale_invariant": False,
+                    "color": color(*((0.1, 0.7, 0.2, 1.0) if episode.success else (0.85, 0.15, 0.1, 1.0))),
+                    "text": "success" if episode.success else "failure"}
+            marker = scene_entity(RESULT_MARKER, ns, BASE_FRAME, texts=[text],
+                                  metadata={"success": str(bool(episode.success)).lower()})
+            self._writer.write(TOPIC_OBJECTS, {"deletions": [], "entities": [marker]}, ns)
         self._writer.metadata("result", {k: json.dumps(v) for k, v in result.items()})
         self._finished = True
         self._writer.close()
@@ -519,6 +638,9 @@ class RolloutLog:
         image_counts: camera name -> images logged.
         tf_count: /tf messages.
         hand_keypoints: (T, 21, 3) the attached demo hand, or None.
+        object_poses: body -> (N, 4, 4) world pose of each task object at each /tf message.
+        object_joints: joint name -> (N,) the objects' articulations.
+        object_shapes: body -> its /scene/objects entity (Foxglove primitives in the body frame).
         result: how it ended, or None if the file was cut (or the run aborted).
         aborted: the error text of an aborted run, else None.
     """
@@ -541,6 +663,9 @@ class RolloutLog:
     hand_keypoints: np.ndarray | None = None
     result: RolloutResult | None = None
     aborted: str | None = None
+    object_poses: dict[str, np.ndarray] = field(default_factory=dict)
+    object_joints: dict[str, np.ndarray] = field(default_factory=dict)
+    object_shapes: dict[str, dict] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -601,6 +726,18 @@ def _parse_rollout(contents: McapContents) -> RolloutLog:
     image_counts = {topic.split("/")[2]: contents.count(topic) for topic, schema in contents.topics.items()
                     if schema == "foxglove.CompressedImage" and topic.startswith("/camera/")}
     rollout = RolloutMetadata.from_record(contents.metadata["rollout"]) if "rollout" in contents.metadata else None
+    object_poses: dict[str, list[np.ndarray]] = {}
+    for m in contents.on(TOPIC_TF):
+        for tf in m.data["transforms"]:
+            child = tf["child_frame_id"]
+            if child.startswith(OBJECT_FRAME_PREFIX):
+                object_poses.setdefault(child[len(OBJECT_FRAME_PREFIX):], []).append(
+                    _pose_matrix(tf["translation"], tf["rotation"]))
+    joint_rows = [m.data["joints"] for m in contents.on(TOPIC_OBJECT_JOINTS)]
+    object_joints = {name: np.array([row.get(name, math.nan) for row in joint_rows], dtype=np.float64)
+                     for name in (joint_rows[0] if joint_rows else {})}
+    object_shapes = {e["id"]: e for m in contents.on(TOPIC_OBJECTS) for e in m.data.get("entities", [])
+                     if e.get("frame_id", "").startswith(OBJECT_FRAME_PREFIX)}
     return RolloutLog(
         path=contents.path, complete=contents.complete, metadata=contents.metadata, rollout=rollout,
         times=np.array([j["time"] for j in joints], dtype=np.float64),
@@ -610,4 +747,6 @@ def _parse_rollout(contents: McapContents) -> RolloutLog:
         actions=_rows([a["action"] for a in actions], 8),
         action_times=np.array([a["time"] for a in actions], dtype=np.float64),
         plans=plans, demo_tcp_path=demo_path, image_counts=image_counts, tf_count=contents.count(TOPIC_TF),
-        hand_keypoints=hand, result=result, aborted=contents.metadata.get("aborted", {}).get("error"))
+        hand_keypoints=hand, result=result, aborted=contents.metadata.get("aborted", {}).get("error"),
+        object_poses={body: np.stack(poses) for body, poses in object_poses.items()},
+        object_joints=object_joints, object_shapes=object_shapes)

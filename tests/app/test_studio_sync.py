@@ -63,3 +63,25 @@ def test_a_rollout_started_elsewhere_appears_with_its_state(synced) -> None:
     wait_for(lambda: rollout_id in viewer.rollouts.picker.ids, 10, "the rollout in the Rollouts dropdown")
     wait_for(lambda: (viewer.rollouts.picker.label_of(rollout_id) or "").split(" · ")[-1].startswith(("✅", "❌")),
              10, "its outcome in the label")
+
+
+def test_a_replay_moves_the_lid(synced) -> None:
+    """The replay poses the task's bodies from the log: the lid is where the log says at
+    every frame, and it moves from the first frame to the last."""
+    import numpy as np
+
+    from demodiffusion_core.logs.rollout_log import read_rollout_log
+    from server.schemas import RolloutRequest
+
+    viewer, service, _ = synced
+    demo_id = service.wait_job(service.create_simulated_demo("close_laptop", 0).id, timeout=240).result["demo_id"]
+    job, rollout_id = service.start_rollout(RolloutRequest(demo_id=demo_id, method="kinematic"))
+    assert service.wait_job(job.id, timeout=300).state == "succeeded"
+    track = viewer.rollouts.replay_rollout(rollout_id)
+    lid = read_rollout_log(service.rollout_mcap_path(rollout_id)).object_poses["laptop_lid"]
+    viewer.scene.set_frame(0)
+    np.testing.assert_allclose(viewer.scene.object_poses_shown["laptop_lid"], lid[0], atol=1e-9)
+    viewer.scene.set_frame(track.num_frames - 1)
+    np.testing.assert_allclose(viewer.scene.object_poses_shown["laptop_lid"], lid[-1], atol=1e-9)
+    turned = np.degrees(np.arccos(np.clip((np.trace(lid[0][:3, :3].T @ lid[-1][:3, :3]) - 1) / 2, -1, 1)))
+    assert turned > 60  # the lid turned about its hinge: it came down

@@ -47,8 +47,9 @@ def rollout_track(log: RolloutLog, label: str) -> Track:
     if log.hand_keypoints is not None and len(log.hand_keypoints):
         idx = np.minimum(np.arange(len(log.times)), len(log.hand_keypoints) - 1)
         hand = log.hand_keypoints[idx]
+    objects = {body: poses for body, poses in log.object_poses.items() if len(poses) == len(log.times)}
     return Track(label=label, timestamps=log.times, q=log.q, finger=FINGER_OPEN_M * log.gripper_opening,
-                 tcp=log.tcp_positions, hand=hand)
+                 tcp=log.tcp_positions, hand=hand, objects=objects or None)
 
 
 class RolloutsPanel:
