@@ -330,3 +330,15 @@ def test_cli_lists_the_family(capsys):
     assert {t["skill"] for t in listed} == set(SKILL_SAMPLERS)
     assert main(["sim", "tasks", "--json"]) == 0
     assert [t["name"] for t in json.loads(capsys.readouterr().out)["tasks"]] == list(TASK_CLASSES)
+
+
+def test_cli_draws_the_family_by_default(tmp_path, capsys):
+    assert main(["sim", "dataset", "--episodes", "1", "--variants-per-skill", "1", "--family-seed", "3",
+                 "--max-distractors", "0", "--noise-fraction", "0", "--workers", "1", "--out", str(tmp_path),
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    manifest = load_manifest(tmp_path)
+    assert manifest["family"] == "generalist"
+    assert [t["name"] for t in manifest["training_tasks"]] == [t.name for t in training_family(1, 3)]
+    assert set(result["per_skill"]) == set(SKILL_SAMPLERS)
+    assert manifest["generation"]["family_seed"] == 3
