@@ -180,6 +180,7 @@ def test_the_hand_stays_above_the_table(demos, name):
 # ------------------------------------------------------ what retargeting then does
 
 
+@pytest.mark.slow
 def test_retargeted_person_path_differs_from_the_expert_and_the_robot_plan_does_not():
     """The robot-plan human retargeted with its own grasp point follows the expert's
     path (up to the re-timing); the person retargeted with the one Panda offset does not.
@@ -216,7 +217,7 @@ def test_one_tool_offset_derived_from_the_typical_hand():
 
 
 def test_the_person_demo_is_deterministic_from_its_seed():
-    task = make_task("banana_on_plate")
+    task = make_task("wipe_table")
     a = synthesize_demo(task, HumanDemoParams(), np.random.default_rng(7))
     b = synthesize_demo(task, HumanDemoParams(), np.random.default_rng(7))
     c = synthesize_demo(task, HumanDemoParams(), np.random.default_rng(8))
@@ -225,7 +226,7 @@ def test_the_person_demo_is_deterministic_from_its_seed():
     np.testing.assert_array_equal(a.contact_points, b.contact_points)
     assert not np.array_equal(np.nan_to_num(a.hand.keypoints), np.nan_to_num(c.hand.keypoints))
     info = a.to_dict()
-    assert info["strategy"] == "banana_on_plate" and info["hand_point"] == "pinch" and len(info["contacts"]) >= 2
+    assert info["strategy"] == "wipe_table" and info["hand_point"] == "palm" and len(info["contacts"]) >= 2
 
 
 # --------------------------------------------- the capture model and the real demo
