@@ -362,6 +362,12 @@ def _add_routes(app: FastAPI, s: StudioService) -> None:  # noqa: C901 - one sho
         s.robots.release_estop(body.robot)
         return [RobotStatus(**r) for r in s.robots.status()]
 
+    @app.post("/api/robot/recover", response_model=list[RobotStatus], responses=_ERRORS)
+    def robot_recover(body: RobotReleaseRequest) -> list[RobotStatus]:
+        """Explicit error recovery of a connected real robot (409 when it refuses or is not connected)."""
+        s.robots.recover(body.robot)
+        return [RobotStatus(**r) for r in s.robots.status()]
+
     @app.get("/api/jobs", response_model=list[JobInfo])
     def list_jobs() -> list[JobInfo]:
         return s.list_jobs()

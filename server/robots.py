@@ -24,10 +24,13 @@ first and drives it only through its safety layer
   refused until `release_estop(name)`. Returns what was stopped.
 - `names()`, `status()`: which robots exist ("sim" always, "franka" when the service
   was given a Franka connection) and their state (free / held by whom / e-stopped).
+- `recover(name)`: explicit error recovery of a connected real robot (nothing
+  recovers by itself).
 - `close()`: stops every attached robot and disconnects the real ones (service
   shutdown, Ctrl-C).
 
-The REST routes: `GET /api/robots`, `POST /api/robot/stop`, `POST /api/robot/release`.
+The REST routes: `GET /api/robots`, `POST /api/robot/stop`, `POST /api/robot/release`,
+`POST /api/robot/recover`.
 """
 from __future__ import annotations
 
@@ -164,6 +167,18 @@ class RobotRegistry:
             layers = self._layers(entry)
         for layer in layers:
             layer.release_estop()
+
+    def recover(self, name: str) -> None:
+        """Explicit error recovery of a connected real robot (after a reflex or a fault)."""
+        entry = self._entry(name)
+        with self._lock:
+            robot = entry.connected
+        if robot is None:
+            raise ConflictError(f"robot {name!r} is not connected (the simulator has nothing to recover)")
+        try:
+            robot.recover()
+        except RuntimeError as exc:  # RobotFaultError: the robot refused
+            raise ConflictError(str(exc)) from exc
 
     def close(self) -> None:
         """Stop every attached robot and disconnect the real ones."""

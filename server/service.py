@@ -793,7 +793,7 @@ class StudioService:
             lease.release()
             raise
         try:
-            solver = self._solver()
+            solver = env.ik_solver() if real else self._solver()  # a real arm: IK on its own model and limits
             metadata = RolloutMetadata(method=config.method, noise_level=config.noise_level, seed=config.seed,
                                        task=d.meta["task"], demo_id=request.demo_id, policy_hash=digest,
                                        code_version=self._version or "", horizon=config.horizon,

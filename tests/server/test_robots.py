@@ -67,3 +67,30 @@ def test_api_stop_route_stops_a_running_rollout_and_refuses_new_ones(client, ser
     assert r.status_code == 200 and not r.json()[0]["estopped"]
     r = client.post("/api/rollouts", json={"demo_id": demo_id, "method": "kinematic", "robot": "franka"})
     assert r.status_code == 404 and "--robot franka" in r.json()["detail"]
+
+
+def test_rest_with_a_configured_franka_says_what_runs_on_it(make_service, release_bytes) -> None:
+    """Refusals happen before anything connects: this Franka has no address."""
+    from fastapi.testclient import TestClient
+
+    from server.api import create_app
+
+    def no_robot():  # noqa: ANN202
+        raise AssertionError("a refused request must not connect to the robot")
+
+    service = make_service(robots=(RobotSpec("franka", real=True, description="Franka at 10.0.0.2", connect=no_robot),))
+    demo_id = service.import_demo(release_bytes, "closelaptop.npy", "close_laptop").id
+    with TestClient(create_app(service, token=None)) as client:
+        robots = {r["name"]: r for r in client.get("/api/robots").json()}
+        assert robots["franka"]["real"] and not robots["sim"]["real"]
+        r = client.post("/api/rollouts", json={"demo_id": demo_id, "method": "demodiffusion", "robot": "franka",
+                                               "confirmed": True})
+        assert r.status_code == 422 and "object_state" in r.json()["detail"] and "kinematic" in r.json()["detail"]
+        r = client.post("/api/rollouts", json={"demo_id": demo_id, "method": "kinematic", "robot": "franka"})
+        assert r.status_code == 409 and "confirmed: true" in r.json()["detail"]
+        assert service.list_rollouts() == []  # nothing was queued
+
+
+def test_recover_needs_a_connected_real_robot(client) -> None:
+    r = client.post("/api/robot/recover", json={"robot": "sim"})
+    assert r.status_code == 409 and "not connected" in r.json()["detail"]
