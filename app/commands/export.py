@@ -27,8 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "state, velocity, TCP pose, object state, actions, prompts as tasks, fps 15.")
     x.add_argument("--data", required=True, type=Path, help="dataset folder with manifest.json")
     x.add_argument("--out", required=True, type=Path, help="new folder for the LeRobot dataset")
-    x.add_argument("--videos", action="store_true", help="also write the policy cameras as videos (episodes must "
-                   "carry camera frames: image_<camera> arrays)")
+    x.add_argument("--videos", action="store_true", help="also write the policy cameras as videos: the episodes' "
+                   "image_<camera> frames, or else rendered by replaying each episode in its recorded scene")
     x.add_argument("--robot-type", default="panda", help="info.json robot_type (default panda)")
     x.add_argument("--json", action="store_true", help="print one JSON object")
     x.set_defaults(func=run_export)
@@ -49,13 +49,13 @@ def _episodes_of(data: Path, videos: bool):
     from demodiffusion_core.interop.lerobot import RobotEpisode
     from demodiffusion_core.policy.data import episode_files
 
+    resolve_task = _task_resolver(data) if videos else None
     for path in episode_files(data):
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         images = {k[len("image_"):]: arrays[k] for k in arrays if k.startswith("image_")}
         if videos and not images:
-            raise DemoDiffusionError(f"--videos: {path.name} carries no camera frames (image_<camera> arrays); "
-                                     "this dataset has none to export, leave out --videos")
+            images = render_replay(arrays, resolve_task, path.name)
         extra = {k: str(arrays[k]) for k in ("task", "seed", "source", "mode", "label", "action_noise_std", "distractors")
                  if k in arrays}
         extra["file"] = path.name
@@ -64,6 +64,61 @@ def _episodes_of(data: Path, videos: bool):
                            executed_actions=arrays["executed_actions"], timestamps=arrays["timestamps"],
                            prompt=str(arrays["prompt"]), task=str(arrays.get("task", "")),
                            images=images if videos else {}, extra=extra)
+
+
+#: Policy cameras rendered by `--videos` for episodes without frames, and their size.
+RENDER_SIZE = (320, 240)
+#: Largest joint difference (rad) between a replay and the recorded episode.
+REPLAY_TOLERANCE = 1e-9
+
+
+def _task_resolver(data: Path):  # noqa: ANN202 - name -> Task
+    """The tasks of a dataset folder by name, as its manifest's generation drew them."""
+    from demodiffusion_core.sim.tasks import TASK_CLASSES, make_task
+
+    manifest = json.loads((data / "manifest.json").read_text())
+    gen = manifest.get("generation", {})
+    family: dict = {}
+    if manifest.get("family") == "generalist":
+        from demodiffusion_core.sim.skills.family import training_family
+
+        family = {t.name: t for t in training_family(int(gen["variants_per_skill"]), int(gen["family_seed"]))}
+
+    def resolve(name: str):  # noqa: ANN202
+        if name in family:
+            return family[name]
+        if name in TASK_CLASSES:
+            return make_task(name)
+        raise DemoDiffusionError(f"--videos: task {name!r} of this dataset cannot be rebuilt here (not a paper task nor "
+                                 "in the manifest's generalist family); its camera frames cannot be rendered")
+
+    return resolve
+
+
+def render_replay(arrays: dict, resolve_task, name: str) -> dict[str, np.ndarray]:  # noqa: ANN001
+    """The policy cameras of an episode without frames, rendered by replaying it: its scene
+    (the recorded layout) from its first joints, its executed actions step by step, each
+    frame taken before its step's action (like the observations). The simulation is
+    deterministic; a replay whose joints leave the recording (another code version) is
+    refused rather than exported with wrong images."""
+    from demodiffusion_core.sim.scene import POLICY_CAMERAS
+    from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
+
+    env = TaskEnv(resolve_task(str(arrays["task"])), layout_from_dict(json.loads(str(arrays["layout"]))))
+    frames: dict[str, list] = {cam: [] for cam in POLICY_CAMERAS}
+    try:
+        obs = env.reset(arrays["q"][0])
+        for t, action in enumerate(arrays["executed_actions"]):
+            drift = float(np.max(np.abs(obs.robot.q - arrays["q"][t])))
+            if drift > REPLAY_TOLERANCE:
+                raise DemoDiffusionError(f"--videos: replaying {name} left the recording at step {t} (joints off by "
+                                         f"{drift:.2e} rad): made by another code version; its frames cannot be rendered")
+            for cam in POLICY_CAMERAS:
+                frames[cam].append(env.robot.render(cam, *RENDER_SIZE))
+            obs = env.step(action)
+    finally:
+        env.close()
+    return {cam: np.stack(f) for cam, f in frames.items()}
 
 
 def run_export(args: argparse.Namespace) -> int:

@@ -175,3 +175,61 @@ def test_cli_export_then_import_is_a_training_dataset(tmp_path: Path, capsys) ->
     assert windows is not None
     assert main(["import", "lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "back")]) == 2  # not empty: refused
     assert "not empty" in capsys.readouterr().err
+
+
+def _recorded_dataset(root: Path, steps: int = 8) -> tuple[Path, dict[str, np.ndarray]]:
+    """A one-episode dataset folder of a short simulated episode, and the frames the
+    policy cameras showed while it was recorded (before each step's action)."""
+    from demodiffusion_core.sim.episodes import episode_layout
+    from demodiffusion_core.sim.scene import POLICY_CAMERAS
+    from demodiffusion_core.sim.task import TaskEnv, layout_to_dict
+    from demodiffusion_core.sim.tasks import make_task
+
+    task = make_task("close_laptop")
+    layout = episode_layout(task, 3, stream="train")
+    env = TaskEnv(task, layout)
+    rng = np.random.default_rng(0)
+    rec: dict[str, list] = {k: [] for k in ("q", "dq", "gripper_opening", "tcp_pose", "object_state", "actions")}
+    frames: dict[str, list] = {c: [] for c in POLICY_CAMERAS}
+    try:
+        obs = env.reset()
+        for _ in range(steps):
+            action = np.concatenate([rng.normal(scale=0.3, size=7), [0.0]])
+            for key, value in (("q", obs.robot.q), ("dq", obs.robot.dq), ("gripper_opening", obs.robot.gripper_opening),
+                               ("tcp_pose", obs.robot.tcp_pose), ("object_state", obs.object_state), ("actions", action)):
+                rec[key].append(np.array(value, dtype=np.float64))
+            for c in POLICY_CAMERAS:
+                frames[c].append(env.robot.render(c, 320, 240))
+            obs = env.step(action)
+    finally:
+        env.close()
+    arrays = {k: np.stack(v) for k, v in rec.items()}
+    arrays.update(executed_actions=arrays["actions"], timestamps=np.arange(steps) / 15, rate_hz=np.float64(15),
+                  task=np.str_(task.name), prompt=np.str_(task.prompt), seed=np.int64(3),
+                  layout=np.str_(json.dumps(layout_to_dict(layout))), distractors=np.int64(0),
+                  action_noise_std=np.float64(0), format_version=np.int64(1))
+    (root / "episodes").mkdir(parents=True)
+    np.savez_compressed(root / "episodes/close_laptop-000003.npz", **arrays)
+    (root / "manifest.json").write_text(json.dumps({
+        "format": "demodiffusion-sim-dataset", "format_version": 1, "family": "paper", "generation": {},
+        "episodes": [{"file": "episodes/close_laptop-000003.npz", "task": task.name, "seed": 3, "steps": steps}]}))
+    return root, {c: np.stack(f) for c, f in frames.items()}
+
+
+def test_videos_of_a_sim_dataset_are_rendered_by_replay(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    data, seen = _recorded_dataset(tmp_path / "ds")
+    assert main(["export", "lerobot", "--data", str(data), "--out", str(tmp_path / "lr"), "--videos", "--json"]) == 0
+    assert "observation.images.wrist" in json.loads(capsys.readouterr().out)["features"]
+    (ep,) = read_episodes(tmp_path / "lr")
+    for cam, frames in seen.items():
+        err = np.abs(ep.images[cam].astype(float) - frames.astype(float))
+        assert ep.images[cam].shape == frames.shape and err.mean() < 6, (cam, err.mean())
+
+    # an episode the simulation no longer reproduces is refused, and nothing is written
+    path = data / "episodes/close_laptop-000003.npz"
+    arrays = dict(np.load(path))
+    arrays["q"] = arrays["q"] + np.where(np.arange(len(arrays["q"]))[:, None] >= 4, 1e-3, 0.0)
+    np.savez_compressed(path, **arrays)
+    assert main(["export", "lerobot", "--data", str(data), "--out", str(tmp_path / "lr2"), "--videos"]) == 2
+    assert "left the recording at step 4" in capsys.readouterr().err
+    assert not (tmp_path / "lr2").exists() and not (tmp_path / "lr2.partial").exists()
