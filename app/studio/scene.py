@@ -53,6 +53,23 @@ HAND_RGB = (250, 200, 160)
 PRIOR_RGB = (150, 150, 150)
 
 
+def _swatch(rgb: tuple[int, int, int], dot: bool) -> str:
+    shape = "border-radius:50%;width:9px;height:9px" if dot else "width:18px;height:4px"
+    return f'<span style="display:inline-block;{shape};background:rgb{rgb};margin-right:6px"></span>'
+
+
+def legend_html() -> str:
+    """The one legend of the 3D view's paths (the colours drawn, from this module)."""
+    rows = [(_swatch(RETARGETED_RGB, True), "retargeted TCP path (the demo, kinematic)"),
+            (_swatch(CLOSED_RGB, True), "retargeted, gripper closed"),
+            (_swatch(REFINED_RGB, False), "refined preview, or the executed path of a rollout (see 'drawn')"),
+            (_swatch(REFINED_CLOSED_RGB, False), "refined / executed, gripper closed (thicker)"),
+            (_swatch(PRIOR_RGB, True), "base-policy prior cloud (k = 1, five seeds)"),
+            (_swatch(HAND_RGB, True), "human hand at the current frame")]
+    body = "".join(f'<div style="font-size:12px;line-height:18px">{s}{t}</div>' for s, t in rows)
+    return f'<div id="path-legend" style="padding:2px 8px">{body}</div>'
+
+
 def segments(points: np.ndarray) -> np.ndarray:
     """(N - 1, 2, 3) line segments joining consecutive (N, 3) points."""
     p = np.asarray(points, dtype=np.float32)

@@ -17,6 +17,7 @@ import viser
 
 from app.studio.panels.common import StudioContext
 from app.studio.panels.demo import show_demo
+from app.studio.scene import legend_html
 from app.studio.worker import LatestWins, Submitted
 from demodiffusion_core.errors import ValidationError
 from server.schemas import DemoEdits
@@ -41,6 +42,9 @@ class RefinePanel:
 
     def __init__(self, ctx: StudioContext, gui: viser.GuiApi, *, debounce_s: float = 0.06) -> None:
         self.ctx = ctx
+        with gui.add_folder("Legend"):
+            self.legend = gui.add_html(legend_html())
+            self.drawn = gui.add_markdown("drawn: nothing yet")
         with gui.add_folder("Refine"):
             self.method = gui.add_dropdown("Method", METHODS, initial_value="demodiffusion",
                                            hint="kinematic: k = 0 (pure retargeting); policy: k = 1 (the base policy)")
@@ -67,6 +71,7 @@ class RefinePanel:
         self.seed.on_update(ctx.guard("Change seed", self._changed))
         self.apply.on_click(ctx.guard("Apply edits", self._apply_edits))
         ctx.on("demo", self._demo_loaded)
+        ctx.on("drawn", lambda text: setattr(self.drawn, "content", text))
         ctx.on("deselected", lambda demo_id: setattr(self.status, "content", "Pick a demo to see its refined path."))
 
     # ------------------------------------------------------------------ values
@@ -138,6 +143,8 @@ class RefinePanel:
         stats.total.record(done - item.event_time)
         with self.ctx.lock:
             self.ctx.selection.preview = preview
+        self.drawn.content = (f"drawn: **refined preview**, k = {preview.noise_level:.2f} "
+                              f"(s* = {preview.denoising_steps} of {preview.inference_steps}), seed {preview.seed}")
         source = "cached" if preview.cached else f"preview {1e3 * (computed - start):.0f} ms"
         self.status.content = (f"k = s*/S = **{preview.noise_level:.2f}** (s* = {preview.denoising_steps} of "
                                f"{preview.inference_steps}, {preview.method}) · {preview.chunks} chunks"

@@ -112,5 +112,7 @@ class RolloutsPanel:
         scene.set_track(track)
         with self.ctx.lock:
             self.ctx.selection.rollout_id = rollout_id
+        self.ctx.emit("drawn", f"drawn: **executed path** of rollout `{rollout_id}` ({info.method}, "
+                               f"k = {info.noise_level:.2f}, seed {info.seed}) · {task_outcome(info)}")
         self.timeline.show(track)
         return track
