@@ -221,3 +221,25 @@ def test_studio_service_uses_the_remote_policy(server, tmp_path) -> None:
         assert info.checkpoint_hash == f"remote:{server.url}"  # this server was started without a checkpoint hash
     finally:
         service.close()
+
+
+@pytest.mark.slow
+def test_eval_and_rollout_commands_with_a_remote_policy(server, capsys) -> None:
+    """`eval --policy ws://...` and `rollout --policy ws://...`: every re-plan goes over the wire."""
+    import json
+
+    from app.cli import main
+
+    before = server.requests
+    assert main(["eval", "--tasks", "close_laptop", "--methods", "demodiffusion", "--noise-levels", "0.2",
+                 "--episodes", "1", "--seeds", "1", "--workers", "1", "--policy", server.url, "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["results"]
+    assert row["episodes"] == 1 and row["errors"] == 0
+    after_eval = server.requests
+    assert after_eval > before
+    assert main(["rollout", "--task", "close_laptop", "--methods", "kinematic,policy", "--policy", server.url,
+                 "--json"]) == 0
+    rollouts = json.loads(capsys.readouterr().out)["rollouts"]
+    assert [r["method"] for r in rollouts] == ["kinematic", "policy"]
+    replans = -(-(rollouts[1]["steps"]) // 8)  # the policy re-plans every 8 steps; kinematic never asks
+    assert server.requests - after_eval == replans
