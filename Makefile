@@ -56,6 +56,7 @@ bench: install
 	$(VENV)/bin/demodiffusion bench mediapipe
 	$(VENV)/bin/demodiffusion bench api
 	$(VENV)/bin/demodiffusion bench studio
+	$(VENV)/bin/demodiffusion bench remote_policy
 
 # Reproduce the bundled policy from scratch: the robot dataset (about 10 minutes on
 # 2 cores), then training (about 35-45 minutes). Resumable: run it again after a stop.
