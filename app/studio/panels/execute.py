@@ -11,6 +11,7 @@ import viser
 
 from app.studio.panels.common import StudioContext, job_failed
 from app.studio.panels.refine import RefinePanel
+from app.studio.panels.teleop import EstopButton
 from app.studio.track import FINGER_OPEN_M
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.logs.mcap_io import McapLogError
@@ -43,8 +44,7 @@ class ExecutePanel:
             self.robot = gui.add_dropdown("Robot", tuple(robots), initial_value="sim",
                                           hint="which robot Execute moves (a real one asks for confirmation first)")
             self.moves = gui.add_markdown(_moves_text(robots["sim"]))
-            self.stop = gui.add_button("STOP (e-stop)", color="red", icon=viser.Icon.HAND_STOP,
-                                       hint="stop every robot now; they refuse new sessions until released")
+            self.estop = EstopButton(ctx, gui, hint="stop every robot now; they refuse new sessions until released")
             self.release = gui.add_button("Release e-stop", icon=viser.Icon.LOCK_OPEN, visible=False)
             self.button = gui.add_button("Execute", color="green", icon=viser.Icon.PLAYER_PLAY)
             self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -52,14 +52,8 @@ class ExecutePanel:
             self.camera = gui.add_image(_blank(), label="Policy camera", visible=False)
         self.button.on_click(ctx.guard("Execute", self._execute))
         self.robot.on_update(lambda _: setattr(self.moves, "content", _moves_text(self._robots[self.robot.value])))
-        self.stop.on_click(ctx.guard("E-stop", self._estop))
+        ctx.on("estop", lambda *_: setattr(self.release, "visible", True))
         self.release.on_click(ctx.guard("Release e-stop", self._release))
-
-    def _estop(self, event: viser.GuiEvent) -> None:
-        result = self.ctx.service.robots.estop("studio STOP button")
-        self.release.visible = True
-        self.ctx.notify(None, "E-stop", f"stopped: {', '.join(result['stopped']) or 'nothing was moving'}; every robot "
-                        "refuses new sessions until released", color="red", seconds=None)
 
     def _release(self, event: viser.GuiEvent) -> None:
         for name in self._robots:
