@@ -286,10 +286,12 @@ class HumanDemoParams:
         object.__setattr__(self, "glitch_duration_s", (float(lo), float(hi)))
 
     def clean(self) -> "HumanDemoParams":
-        """The same human with perfect capture: no noise, glitches, dropouts, time
-        warp or per-demo grasp jitter (the fixed grasp geometry and pace remain)."""
+        """The same human with perfect capture: no noise, glitches, dropouts, calibration
+        error, time warp or per-demo grasp jitter (the strategy, grasp geometry and pace
+        remain)."""
         return replace(self, noise_sigma_m=0.0, glitch_rate_hz=0.0, dropout_prob=0.0, frame_dropout_prob=0.0,
-                       warp_amplitude=0.0, grasp_jitter_m=0.0, rotation_jitter_rad=0.0)
+                       warp_amplitude=0.0, grasp_jitter_m=0.0, rotation_jitter_rad=0.0, calibration_error_m=0.0,
+                       calibration_error_rad=0.0)
 
     def grasp_point(self) -> np.ndarray:
         """(3,) metres: the nominal grasp point in the hand frame."""
