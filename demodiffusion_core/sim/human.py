@@ -693,8 +693,17 @@ def _person_demo(task: Task, strategy: HumanStrategy, params: HumanDemoParams, r
 
     A, B, C = finger_points(clean, "all-fingers")
     wrist_R, ok = gripper_frames(A, B, C)
+    if not np.any(ok):
+        raise ValidationError(f"task {task.name!r}: the strategy's hand has collinear wrist/thumb/finger tips "
+                              "in every frame")
     if not np.all(ok):
-        raise ValidationError(f"task {task.name!r}: the strategy's hand has collinear wrist/thumb/finger tips")
+        # A tight pinch can bring the thumb tip in line with the mean finger tip, as seen
+        # from the wrist: retargeting reports such frames as degenerate; the ground-truth
+        # frame carries the nearest well-defined one.
+        good = np.flatnonzero(ok)
+        nearest = good[np.abs(np.arange(n)[:, None] - good[None]).argmin(axis=1)]
+        wrist_R = wrist_R.copy()
+        wrist_R[~ok] = wrist_R[nearest[~ok]]
     wrist = np.tile(np.eye(4), (n, 1, 1))
     wrist[:, :3, :3], wrist[:, :3, 3] = wrist_R, A
     aperture = np.linalg.norm(B - C, axis=-1)
