@@ -337,3 +337,15 @@ def test_retargeting_the_person_uses_its_keypoints_only(demos):
     demo = demos["drag_basket"]
     out, _ = retarget(demo.hand, RetargetParams(smoothing="none", outlier_threshold=0.0, tool_offset=PANDA_TOOL_OFFSET))
     np.testing.assert_allclose(out.tcp_poses[:, :3, 3], demo.tcp_poses[:, :3, 3], atol=1e-9)
+
+
+def test_a_pinch_degenerate_for_retargeting_still_gives_a_demo():
+    """In this wide scene the bowl pinch lines the thumb tip up with the mean finger tip
+    (seen from the wrist) in some frames: retargeting reports them, the demo is made."""
+    task = make_task("bowl_on_stove")
+    layout = task.sample_layout(np.random.default_rng(2), spread=2.0, distractors=1)
+    demo = synthesize_demo(task, HumanDemoParams(), np.random.default_rng(2), layout=layout)
+    _, report = retarget(demo.hand, RetargetParams(tool_offset=PANDA_TOOL_OFFSET))
+    assert len(report.collinear_frames) > 0
+    R = np.asarray(demo.wrist_poses)[:, :3, :3]
+    np.testing.assert_allclose(np.einsum("tji,tjk->tik", R, R), np.tile(np.eye(3), (len(R), 1, 1)), atol=1e-9)
