@@ -30,6 +30,7 @@ from viser.extras import ViserUrdf
 from app.studio.geoms import add_primitives, scene_primitives
 from app.studio.track import Track
 from demodiffusion_core.capture.rig import CameraRig
+from demodiffusion_core.evaluation import path_style as style
 from demodiffusion_core.robot.model import panda_urdf_path
 from demodiffusion_core.sim.capture_rig import rig_from_model
 from demodiffusion_core.sim.hand_model import CHAINS
@@ -45,12 +46,14 @@ HAND_BONES: tuple[tuple[int, int], ...] = tuple(
 #: A gripper command at or above this is drawn closed (the executor's binarization).
 CLOSED_AT = 0.5
 
-RETARGETED_RGB = (40, 110, 230)
-REFINED_RGB = (225, 70, 40)
-CLOSED_RGB = (245, 150, 20)
-REFINED_CLOSED_RGB = (140, 30, 160)
-HAND_RGB = (250, 200, 160)
-PRIOR_RGB = (150, 150, 150)
+RETARGETED_RGB = style.RETARGETED
+REFINED_RGB = style.REFINED
+CLOSED_RGB = style.RETARGETED_CLOSED
+REFINED_CLOSED_RGB = style.REFINED_CLOSED
+EXECUTED_RGB = style.EXECUTED
+EXECUTED_CLOSED_RGB = style.EXECUTED_CLOSED
+HAND_RGB = style.HAND
+PRIOR_RGB = style.PRIOR
 
 
 def _swatch(rgb: tuple[int, int, int], dot: bool) -> str:
@@ -62,8 +65,10 @@ def legend_html() -> str:
     """The one legend of the 3D view's paths (the colours drawn, from this module)."""
     rows = [(_swatch(RETARGETED_RGB, True), "retargeted TCP path (the demo, kinematic)"),
             (_swatch(CLOSED_RGB, True), "retargeted, gripper closed"),
-            (_swatch(REFINED_RGB, False), "refined preview, or the executed path of a rollout (see 'drawn')"),
-            (_swatch(REFINED_CLOSED_RGB, False), "refined / executed, gripper closed (thicker)"),
+            (_swatch(REFINED_RGB, False), "refined preview (the k and seed: see 'drawn')"),
+            (_swatch(REFINED_CLOSED_RGB, False), "refined, gripper closed (thicker)"),
+            (_swatch(EXECUTED_RGB, False), "executed path of a rollout (live or replayed)"),
+            (_swatch(EXECUTED_CLOSED_RGB, False), "executed, gripper closed (thicker)"),
             (_swatch(PRIOR_RGB, True), "base-policy prior cloud (k = 1, five seeds)"),
             (_swatch(HAND_RGB, True), "human hand at the current frame")]
     body = "".join(f'<div style="font-size:12px;line-height:18px">{s}{t}</div>' for s, t in rows)
@@ -117,6 +122,10 @@ class StudioScene:
         self.object_poses_shown: dict[str, np.ndarray] = {}
         self._camera_nodes: list[viser.SceneNodeHandle] = []
         self.refined_points = np.zeros((0, 2, 3), np.float32)
+        #: (camera position, look_at) of the last `frame_points`.
+        self.framed: tuple | None = None
+        #: whether the solid path drawn is a rollout's executed path (else a refined preview).
+        self.drawn_executed = False
         self.redraws = 0
         self.task_primitives = 0
         self.shown_rig: CameraRig | None = None
@@ -156,12 +165,14 @@ class StudioScene:
             node.points = points
 
     @staticmethod
-    def _set_segments(node: viser.LineSegmentsHandle, segs: np.ndarray) -> None:
+    def _set_segments(node: viser.LineSegmentsHandle, segs: np.ndarray, rgb: tuple[int, int, int] | None = None) -> None:
         segs = np.asarray(segs, dtype=np.float32).reshape(-1, 2, 3)
         segs = segs[np.isfinite(segs).all(axis=(1, 2))]
         node.visible = len(segs) > 0
         if len(segs):
             node.points = segs
+            if rgb is not None:
+                node.colors = np.broadcast_to(np.asarray(rgb, dtype=np.uint8), segs.shape).copy()
 
     # ------------------------------------------------------------------ task scene and rig
 
@@ -233,6 +244,8 @@ class StudioScene:
         refined_tcp: np.ndarray | None = None,
         refined_closing: np.ndarray | None = None,
         policy_samples: list[np.ndarray] | None = None,
+        *,
+        executed: bool = False,
     ) -> None:
         """Draw the retargeted path (dotted) and, if given, the refined one (solid).
 
@@ -247,7 +260,7 @@ class StudioScene:
             self._set_points(self._retargeted, ret)
             self._set_points(self._retargeted_closed, ret[ret_closed])
             if refined_tcp is not None:
-                self._draw_refined(refined_tcp, refined_closing)
+                self._draw_refined(refined_tcp, refined_closing, executed=executed)
             if policy_samples is not None:
                 samples = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
                 self._set_points(self._prior, np.concatenate(samples) if samples else np.zeros((0, 3)))
@@ -261,17 +274,47 @@ class StudioScene:
                 samples = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
                 self._set_points(self._prior, np.concatenate(samples) if samples else np.zeros((0, 3)))
 
-    def _draw_refined(self, refined_tcp: np.ndarray, refined_closing: np.ndarray | None) -> None:
+    def _draw_refined(self, refined_tcp: np.ndarray, refined_closing: np.ndarray | None, *,
+                      executed: bool = False) -> None:
+        """The solid path: a refined preview, or (`executed`) a rollout's executed path,
+        each in its own colours (`path_style`)."""
         ref = np.asarray(refined_tcp, dtype=np.float32).reshape(-1, 3)
         segs = segments(ref)
-        self._set_segments(self._refined, segs)
+        self._set_segments(self._refined, segs, EXECUTED_RGB if executed else REFINED_RGB)
         if refined_closing is not None and len(segs):
             closed = np.asarray(refined_closing, dtype=np.float64).reshape(-1) >= CLOSED_AT
-            self._set_segments(self._refined_closed, segs[closed[:-1] & closed[1:]])
+            self._set_segments(self._refined_closed, segs[closed[:-1] & closed[1:]],
+                               EXECUTED_CLOSED_RGB if executed else REFINED_CLOSED_RGB)
         else:
             self._set_segments(self._refined_closed, np.zeros((0, 2, 3)))
         self.refined_points = segs
+        self.drawn_executed = executed
         self.redraws += 1
+
+    def frame_points(self, points: np.ndarray, direction: tuple[float, float, float] = (1.0, -0.25, 0.6)) -> tuple:
+        """Point every browser's camera (and new ones') at `points` (N, 3), from
+        `direction` (in front of the robot, above), near enough that they fill the view.
+        Returns (position, look_at)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        p = p[np.isfinite(p).all(axis=1)]
+        if len(p) == 0:
+            return None, None
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        centre = (lo + hi) / 2
+        radius = max(float(np.linalg.norm(hi - lo)) / 2, 0.1)
+        d = np.asarray(direction, dtype=np.float64)
+        position = centre + d / np.linalg.norm(d) * (2.6 * radius + 0.25)  # about 50 deg of view for the path
+        look_at, position = tuple(float(v) for v in centre), tuple(float(v) for v in position)
+        self._server.initial_camera.look_at = look_at
+        self._server.initial_camera.position = position
+        for client in list(self._server.get_clients().values()):
+            try:
+                client.camera.look_at = look_at
+                client.camera.position = position
+            except Exception:  # a client that just went away
+                pass
+        self.framed = (position, look_at)
+        return position, look_at
 
     def clear_demo(self) -> None:
         """Nothing selected: no paths, no hand, no TCP marker, no task objects."""
@@ -330,7 +373,7 @@ class StudioScene:
         with self._lock, self._server.atomic():
             self.robot.update_cfg(np.append(np.asarray(q, dtype=np.float64), finger_m))
             self._tcp.position = tuple(np.asarray(executed_tcp)[-1])
-            self._draw_refined(executed_tcp, executed_closing)
+            self._draw_refined(executed_tcp, executed_closing, executed=True)
 
     def _draw_hand(self, keypoints: np.ndarray | None) -> None:
         if keypoints is None or not np.isfinite(keypoints).any():

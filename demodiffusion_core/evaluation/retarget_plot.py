@@ -1,6 +1,8 @@
 """A one-page picture of a retargeted demo: TCP path, gripper, IK quality, joints."""
 from __future__ import annotations
 
+from demodiffusion_core.evaluation import path_style as style
+
 import os
 from pathlib import Path
 
@@ -29,9 +31,10 @@ def plot_robot_demo(
     ax = fig.add_subplot(2, 2, 1, projection="3d")
     wrist = hand.keypoints[:, 0]
     ax.plot(*wrist.T, color="0.6", lw=1, label="human wrist (raw keypoints)")
-    ax.plot(*r.tcp_poses[:, :3, 3].T, ":", color="C0", lw=2, label="retargeted TCP")
+    ax.plot(*r.tcp_poses[:, :3, 3].T, ":", color=style.unit(style.RETARGETED), lw=2, label="retargeted TCP")
     if r.closed.any():
-        ax.scatter(*r.tcp_poses[r.closed, :3, 3].T, color="C3", s=8, label="gripper closed")
+        ax.scatter(*r.tcp_poses[r.closed, :3, 3].T, color=style.unit(style.RETARGETED_CLOSED), s=8,
+                   label="gripper closed")
     if (~ik.reachable).any():
         ax.scatter(*r.tcp_poses[~ik.reachable, :3, 3].T, marker="x", color="k", s=30, label="unreachable")
     ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")

@@ -10,6 +10,7 @@ import numpy as np
 
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.demo import RobotDemo
+from demodiffusion_core.evaluation import path_style as style
 from demodiffusion_core.evaluation.plotting import equal_axes_3d
 from demodiffusion_core.robot.actions import integrate
 from demodiffusion_core.robot.model import PandaModel
@@ -41,13 +42,15 @@ def plot_rollouts(
     fig = plt.figure(figsize=(5 * len(episodes), 5), dpi=100)
     for i, (label, ep) in enumerate(episodes):
         ax = fig.add_subplot(1, len(episodes), i + 1, projection="3d")
-        ax.plot(*target.T, ":", color="C0", lw=2, label="retargeted (demo)")
+        ax.plot(*target.T, ":", color=style.unit(style.RETARGETED), lw=2, label="retargeted (demo)")
         closed = demo.retargeted.closed
         if closed.any():
-            ax.scatter(*target[closed].T, color="C3", s=6, label="demo gripper closed")
+            ax.scatter(*target[closed].T, color=style.unit(style.RETARGETED_CLOSED), s=10,
+                       label="retargeted, gripper closed")
         for j, planned in enumerate(planned_tcp_paths(ep, model)):
-            ax.plot(*planned.T, "-", color="C1", lw=1, alpha=0.7, label="refined chunks" if j == 0 else None)
-        ax.plot(*ep.tcp_path.T, "-", color="k", lw=1.5, label="executed")
+            ax.plot(*planned.T, "-", color=style.unit(style.REFINED), lw=1, alpha=0.7,
+                    label="refined chunks" if j == 0 else None)
+        ax.plot(*ep.tcp_path.T, "-", color=style.unit(style.EXECUTED), lw=1.5, label="executed")
         outcome = "success" if ep.success else "failure"
         ax.set_title(f"{label}: {outcome}")
         ax.set_xlabel("x (m)"), ax.set_ylabel("y (m)"), ax.set_zlabel("z (m)")

@@ -51,6 +51,7 @@ import pinocchio as pin
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.demo import RobotDemo
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.evaluation import path_style as style
 from demodiffusion_core.hand.chains import CHAINS
 from demodiffusion_core.logs.mcap_io import (
     McapContents,
@@ -438,7 +439,7 @@ class RolloutLogger:
             w.attachment("hand_keypoints.npy", "application/x-npy", buffer.getvalue(), self._t0_ns)
         if self.demo is not None:
             demo_path = self.demo.retargeted.tcp_poses[:, :3, 3]
-            entity = scene_entity(PATH_DEMO, self._t0_ns, BASE_FRAME, lines=[_line(demo_path, (0.2, 0.4, 1.0, 1.0))],
+            entity = scene_entity(PATH_DEMO, self._t0_ns, BASE_FRAME, lines=[_line(demo_path, style.unit(style.RETARGETED))],
                                   metadata={"what": "the demo's retargeted TCP path"})
             w.write(TOPIC_PATHS, {"deletions": [], "entities": [entity]}, self._t0_ns)
         if self.world is not None:
@@ -481,10 +482,10 @@ class RolloutLogger:
         q = record.observation.robot.q
         entities = [
             scene_entity(PATH_PLAN_RETARGETED, ns, BASE_FRAME, lines=[_line(_chunk_tcp_path(self.model, q, record.retargeted),
-                                                                          (0.1, 0.8, 0.2, 1.0))],
+                                                                          style.unit(style.RETARGETED, 0.6))],
                          metadata={"frame": str(record.frame), "what": "TCP path of the retargeted chunk"}),
             scene_entity(PATH_PLAN_REFINED, ns, BASE_FRAME, lines=[_line(_chunk_tcp_path(self.model, q, record.refined),
-                                                                        (1.0, 0.5, 0.0, 1.0))],
+                                                                        style.unit(style.REFINED))],
                          metadata={"frame": str(record.frame), "what": "TCP path of the refined chunk"}),
             self._executed_entity(ns),
         ]
@@ -551,7 +552,7 @@ class RolloutLogger:
 
     def _executed_entity(self, ns: int) -> dict:
         points = np.asarray(self._executed_path) if self._executed_path else np.zeros((0, 3))
-        return scene_entity(PATH_EXECUTED, ns, BASE_FRAME, lines=[_line(points, (1.0, 0.1, 0.1, 1.0))],
+        return scene_entity(PATH_EXECUTED, ns, BASE_FRAME, lines=[_line(points, style.unit(style.EXECUTED))],
                             metadata={"what": "the TCP path executed so far"})
 
     # -- end

@@ -44,6 +44,12 @@ def test_the_selected_demo_deleted_elsewhere_is_deselected(synced, real_demo_pat
     viewer.pick_demo(info.id)
     assert viewer.wait_idle(60)
     assert viewer.scene.track is not None
+    position, look_at = viewer.scene.framed  # the camera frames the demo's path
+    path = viewer.ctx.selection.demo.robot_demo.retargeted.tcp_poses[:, :3, 3]
+    import numpy as np
+
+    assert np.all(np.asarray(look_at) > path.min(axis=0) - 0.1) and np.all(np.asarray(look_at) < path.max(axis=0) + 0.1)
+    assert np.linalg.norm(np.subtract(position, look_at)) < 1.5
     service.delete_demo(info.id)
     wait_for(lambda: viewer.ctx.selection.demo_id is None, 10, "the deleted demo to be deselected")
     assert viewer.watcher.deselected[-1] == info.id
@@ -83,5 +89,6 @@ def test_a_replay_moves_the_lid(synced) -> None:
     np.testing.assert_allclose(viewer.scene.object_poses_shown["laptop_lid"], lid[0], atol=1e-9)
     viewer.scene.set_frame(track.num_frames - 1)
     np.testing.assert_allclose(viewer.scene.object_poses_shown["laptop_lid"], lid[-1], atol=1e-9)
+    assert viewer.scene.drawn_executed and rollout_id in viewer.refine.drawn.content  # says what is drawn
     turned = np.degrees(np.arccos(np.clip((np.trace(lid[0][:3, :3].T @ lid[-1][:3, :3]) - 1) / 2, -1, 1)))
     assert turned > 60  # the lid turned about its hinge: it came down

@@ -50,12 +50,15 @@ class Selection:
         demo: its `DemoData` (what the 3D view draws), or None.
         preview: the last preview drawn.
         rollout_id: the rollout last launched or replayed.
+        showing: what the solid path shows: "preview" (the Refine settings) or
+            "rollout" (an executed path, live or replayed).
     """
 
     demo_id: str | None = None
     demo: Any = None
     preview: Any = None
     rollout_id: str | None = None
+    showing: str = "preview"
 
 
 @dataclass

@@ -11,6 +11,7 @@ import io
 import zipfile
 from pathlib import PurePosixPath
 
+import numpy as np
 import viser
 
 from app.studio.panels.common import IdDropdown, StudioContext, job_failed
@@ -43,11 +44,20 @@ def show_demo(ctx: StudioContext, demo_id: str) -> None:
     scene.hide_refined()
     scene.show_paths(r.tcp_poses[:, :3, 3], r.gripper_closing)
     scene.set_track(demo_track(data))
+    hand = data.hand.keypoints.reshape(-1, 3)
+    scene.frame_points(np.concatenate([r.tcp_poses[:, :3, 3], hand[np.isfinite(hand).all(axis=1)]]))
     with ctx.lock:
         ctx.selection.demo_id = demo_id
         ctx.selection.demo = data
         ctx.selection.preview = None
     ctx.emit("demo", data)
+
+
+def open_demo(ctx: StudioContext, demo_id: str) -> None:
+    """The user picks a demo: draw it with its refined preview (not a replay)."""
+    with ctx.lock:
+        ctx.selection.showing = "preview"
+    show_demo(ctx, demo_id)
 
 
 def demo_summary(info) -> str:
@@ -122,7 +132,7 @@ class DemoPanel:
                 self.video_rig = IdDropdown(gui, "Rig of the videos", "(no rigs stored)")
                 self.upload_videos = gui.add_upload_button("Upload videos (.zip)", icon=viser.Icon.UPLOAD,
                                                            hint="a .zip of <camera>.mp4, one per rig camera")
-        self.picker.on_pick(ctx.guard("Open demo", lambda event, demo_id: show_demo(ctx, demo_id)))
+        self.picker.on_pick(ctx.guard("Open demo", lambda event, demo_id: open_demo(ctx, demo_id)))
         self.delete.on_click(ctx.guard("Delete demo", self._delete))
         self.record.on_click(ctx.guard("Record demo", self._record))
         self.record_cameras.on_click(ctx.guard("Record from cameras", self._record_from_cameras))
@@ -147,7 +157,7 @@ class DemoPanel:
     def pick(self, demo_id: str) -> None:
         """Select and draw a demo (as if picked in the dropdown)."""
         self.refresh(select=demo_id)
-        show_demo(self.ctx, demo_id)
+        open_demo(self.ctx, demo_id)
 
     def _delete(self, event: viser.GuiEvent) -> None:
         demo_id = self.picker.selected_id

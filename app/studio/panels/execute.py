@@ -103,6 +103,7 @@ class ExecutePanel:
         job, rollout_id = self.ctx.service.start_rollout(request)
         with self.ctx.lock:
             self.ctx.selection.rollout_id = rollout_id
+            self.ctx.selection.showing = "rollout"
         self.button.disabled = True
         self.progress.value, self.progress.visible = 0.0, True
         self.result.content = f"rollout `{rollout_id}`: {job.state}…"

@@ -9,6 +9,7 @@ the slider's on_update to the scene update call returning, goes to `ctx.stats`.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -27,6 +28,22 @@ METHODS = ("demodiffusion", "kinematic", "policy")
 FORCED_K = {"kinematic": 0.0, "policy": 1.0}
 
 
+#: The refined gripper schedule is pointed out when it differs from the demo's in more
+#: than this fraction of the frames.
+GRIPPER_NOTE_FRACTION = 0.05
+
+
+def gripper_note(retargeted: list[float], refined: list[float]) -> str:
+    """A warning line when the refined gripper closes in other frames than the demo's
+    ("" when they agree within `GRIPPER_NOTE_FRACTION` of the frames)."""
+    demo = np.asarray(retargeted, dtype=np.float64) >= 0.5
+    ref = np.asarray(refined, dtype=np.float64) >= 0.5
+    if len(demo) == 0 or len(demo) != len(ref) or np.mean(demo != ref) <= GRIPPER_NOTE_FRACTION:
+        return ""
+    return (f"  \n⚠️ **the refined gripper differs from the demo's**: closed in {int(ref.sum())} of {len(ref)} "
+            f"frames, the demo's in {int(demo.sum())} (the policy's prior, not the human, decides the grasp here)")
+
+
 @dataclass(frozen=True)
 class PreviewRequest:
     """What the refined path is computed for."""
@@ -35,6 +52,7 @@ class PreviewRequest:
     method: str
     noise_level: float
     seed: int
+    auto: bool = False  # made by a demo being opened, not by the user's settings
 
 
 class RefinePanel:
@@ -92,6 +110,8 @@ class RefinePanel:
         event_time = time.perf_counter()
         request = self.request()
         if request is not None:
+            with self.ctx.lock:
+                self.ctx.selection.showing = "preview"  # the user asks for the preview again
             self.worker.submit(request, event_time)
 
     def _method_changed(self, event: viser.GuiEvent) -> None:
@@ -109,7 +129,7 @@ class RefinePanel:
         self.nudge.value = tuple(float(v) for v in edits.nudge)
         request = self.request()
         if request is not None:
-            self.worker.submit(request)
+            self.worker.submit(dataclasses.replace(request, auto=True))
 
     def _apply_edits(self, event: viser.GuiEvent) -> None:
         demo_id = self.ctx.selection.demo_id
@@ -131,6 +151,8 @@ class RefinePanel:
         r = item.request
         if r.demo_id != self.ctx.selection.demo_id:  # the demo changed meanwhile
             return
+        if r.auto and self.ctx.selection.showing == "rollout":  # a replay is on screen: leave it there
+            return
         start = time.perf_counter()
         preview = self.ctx.service.preview(r.demo_id, method=r.method, noise_level=r.noise_level, seed=r.seed)
         computed = time.perf_counter()
@@ -148,7 +170,8 @@ class RefinePanel:
         source = "cached" if preview.cached else f"preview {1e3 * (computed - start):.0f} ms"
         self.status.content = (f"k = s*/S = **{preview.noise_level:.2f}** (s* = {preview.denoising_steps} of "
                                f"{preview.inference_steps}, {preview.method}) · {preview.chunks} chunks"
-                               f" · {source}, redraw {1e3 * (done - item.event_time):.0f} ms")
+                               f" · {source}, redraw {1e3 * (done - item.event_time):.0f} ms"
+                               + gripper_note(preview.retargeted_gripper, preview.refined_gripper))
         if r.method == "demodiffusion":  # the other levels of this demo and seed, in idle time
             self.ctx.service.prefetch_previews(r.demo_id, r.seed, r.noise_level)
 

@@ -98,6 +98,8 @@ class RolloutsPanel:
         """Replay in the rollout's own demo scene (when that demo still exists)."""
         info = self.ctx.service.get_rollout(rollout_id)
         log = read_rollout_log(self.ctx.service.rollout_mcap_path(rollout_id))
+        with self.ctx.lock:
+            self.ctx.selection.showing = "rollout"  # first: the demo opened below must not redraw its preview over it
         if info.demo_id != self.ctx.selection.demo_id:
             try:
                 show_demo(self.ctx, info.demo_id)
@@ -108,7 +110,7 @@ class RolloutsPanel:
         scene = self.ctx.scene
         closing = 1.0 - np.clip(log.gripper_opening, 0.0, 1.0)
         demo_path = log.demo_tcp_path if len(log.demo_tcp_path) else log.tcp_positions
-        scene.show_paths(demo_path, np.zeros(len(demo_path)), log.tcp_positions, closing)
+        scene.show_paths(demo_path, np.zeros(len(demo_path)), log.tcp_positions, closing, executed=True)
         scene.set_track(track)
         with self.ctx.lock:
             self.ctx.selection.rollout_id = rollout_id
