@@ -16,7 +16,10 @@ from app.cli import main  # first: it selects headless EGL before mujoco is impo
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.sim.dataset import DatasetConfig, generate_dataset, load_episode, load_manifest
 from demodiffusion_core.sim.episodes import EpisodeJob, episode_layout, run_job
-from demodiffusion_core.sim.skills import PAPER_OBJECT_WORDS, SKILL_SAMPLERS, skill_of, training_family
+from demodiffusion_core.sim.skills import DEFAULT_SKILLS, PAPER_OBJECT_WORDS, SKILL_SAMPLERS, skill_of, training_family
+
+#: Every skill, the opt-in ones included.
+ALL_SKILLS = tuple(SKILL_SAMPLERS)
 from demodiffusion_core.sim.skills.blocks import BlockTask, PickBlock
 from demodiffusion_core.sim.skills.hinged import CloseDoor, CloseLid
 from demodiffusion_core.sim.skills.moving import DragContainer, SlideOnto, WipeWith
@@ -39,7 +42,7 @@ PAPER_PROMPTS = [cls.prompt for cls in TASK_CLASSES.values()]
 
 @pytest.fixture(scope="module")
 def family():
-    return training_family(8, 0)
+    return training_family(8, 0, skills=ALL_SKILLS)
 
 
 def one_per_skill(family):
@@ -116,8 +119,9 @@ def variant_sizes(task) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_no_paper_prompt_name_or_object_word(seed):
-    family = training_family(8, seed)
+    family = training_family(8, seed, skills=ALL_SKILLS)
     assert len(family) == 8 * len(SKILL_SAMPLERS)
+    assert [t.skill for t in training_family(1, seed)] == list(DEFAULT_SKILLS)
     assert len({t.name for t in family}) == len(family), "variant names are unique"
     for task in family:
         assert task.name not in TASK_CLASSES
@@ -127,7 +131,7 @@ def test_no_paper_prompt_name_or_object_word(seed):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_every_object_outside_the_paper_geometry_neighbourhood(seed):
-    for task in training_family(8, seed):
+    for task in training_family(8, seed, skills=ALL_SKILLS):
         assert task.outside_paper()
         paper, mine = paper_sizes(task), variant_sizes(task)
         for key, sizes in paper.items():
@@ -163,7 +167,10 @@ def test_family_is_deterministic_from_its_seed():
     assert fingerprint(training_family(3, 5)) == fingerprint(training_family(3, 5))
     assert fingerprint(training_family(3, 5)) != fingerprint(training_family(3, 6))
     # each skill draws from its own stream: more variants extend, never change, the first ones
-    assert fingerprint(training_family(2, 5)) == fingerprint(training_family(3, 5))[: 2 * len(SKILL_SAMPLERS)]
+    assert fingerprint(training_family(2, 5)) == fingerprint(training_family(3, 5))[: 2 * len(DEFAULT_SKILLS)]
+    # an opt-in skill changes no default variant
+    everything = fingerprint(training_family(2, 5, skills=ALL_SKILLS))
+    assert [f for f in everything if not f[0].startswith("slide_")] == fingerprint(training_family(2, 5))
     only = training_family(2, 5, skills=("wipe",))
     assert fingerprint(only) == [f for f in fingerprint(training_family(2, 5)) if f[0].startswith("wipe_")]
 
@@ -175,7 +182,7 @@ def test_every_object_kind_appears():
              "wipe": moving.WIPER_KINDS, "place": placing.VESSEL_KINDS, "pick": blocks.PICK_KINDS,
              "push": blocks.PUSH_KINDS, "slide": moving.HANDLED_KINDS}
     assert set(kinds) == set(SKILL_SAMPLERS)
-    family = training_family(4, 9)
+    family = training_family(4, 9, skills=ALL_SKILLS)
     for skill, names in kinds.items():
         seen = {t.name.split("_")[1] for t in family if t.skill == skill}
         assert seen == set(names), skill
@@ -250,7 +257,7 @@ def test_each_skills_expert_succeeds_and_a_still_robot_does_not(family):
 
 @pytest.mark.slow
 def test_every_variant_of_the_default_family_is_solvable():
-    for task in training_family(8, 0):
+    for task in training_family(8, 0, skills=ALL_SKILLS):
         results = []
         for seed in (0, 1, 2):
             results.append(run_job(EpisodeJob(task=task, seed=seed, spread=2.0, distractors=seed, stream="train")))
@@ -263,16 +270,16 @@ def test_every_variant_of_the_default_family_is_solvable():
 
 
 def test_dataset_draws_the_family_and_records_it(tmp_path):
-    config = DatasetConfig(episodes=len(SKILL_SAMPLERS), workers=1, variants_per_skill=1, family_seed=2,
+    config = DatasetConfig(episodes=len(DEFAULT_SKILLS), workers=1, variants_per_skill=1, family_seed=2,
                            max_distractors=0, noise_fraction=0.0)
     summary = generate_dataset(tmp_path, config, progress=False)
     manifest = load_manifest(tmp_path)
     family = training_family(1, 2)
     assert manifest["family"] == "generalist"
     assert manifest["training_tasks"] == [{"name": t.name, "prompt": t.prompt, "skill": t.skill} for t in family]
-    assert set(summary.per_skill) == set(SKILL_SAMPLERS)
+    assert set(summary.per_skill) == set(DEFAULT_SKILLS)
     assert manifest["counts"]["per_skill"] == summary.per_skill
-    assert sum(c["attempted"] for c in summary.per_skill.values()) == len(SKILL_SAMPLERS)
+    assert sum(c["attempted"] for c in summary.per_skill.values()) == len(DEFAULT_SKILLS)
     for entry in manifest["episodes"]:
         arrays = load_episode(tmp_path / entry["file"])
         task = next(t for t in family if t.name == entry["task"])
@@ -327,7 +334,7 @@ def test_cli_lists_the_family(capsys):
                  "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)["tasks"]
     assert listed == [t.describe() for t in training_family(2, 4)]
-    assert {t["skill"] for t in listed} == set(SKILL_SAMPLERS)
+    assert {t["skill"] for t in listed} == set(DEFAULT_SKILLS)
     assert main(["sim", "tasks", "--json"]) == 0
     assert [t["name"] for t in json.loads(capsys.readouterr().out)["tasks"]] == list(TASK_CLASSES)
 
@@ -340,5 +347,5 @@ def test_cli_draws_the_family_by_default(tmp_path, capsys):
     manifest = load_manifest(tmp_path)
     assert manifest["family"] == "generalist"
     assert [t["name"] for t in manifest["training_tasks"]] == [t.name for t in training_family(1, 3)]
-    assert set(result["per_skill"]) == set(SKILL_SAMPLERS)
+    assert set(result["per_skill"]) == set(DEFAULT_SKILLS)
     assert manifest["generation"]["family_seed"] == 3

@@ -12,8 +12,9 @@ trains on instead: variants of eight skills a DROID-like prior knows,
 - place: mugs, cups, pots, jars put on trays, mats, boards, coasters;
 - pick: blocks, cubes, cans, bricks pinched from above and lifted;
 - push: blocks, cubes, pucks, boxes pushed left, right or forward with closed fingers;
-- slide: toolboxes, lunchboxes, caddies slid by their top handle onto a mat, towel or
-  rug on the left or right;
+- slide (opt-in, not in `DEFAULT_SKILLS`: added after the bundled prior was trained):
+  toolboxes, lunchboxes, caddies slid by their top handle onto a mat, towel or rug on
+  the left or right;
 
 with sizes, proportions, masses, hinge friction, colours, positions and directions
 drawn per variant, and prompts from templates ("close the red chest", "shut the
@@ -51,9 +52,10 @@ from __future__ import annotations
 
 from demodiffusion_core.sim.skills.family import (
     PAPER_OBJECT_WORDS,
+    DEFAULT_SKILLS,
     SKILL_SAMPLERS,
     skill_of,
     training_family,
 )
 
-__all__ = ["PAPER_OBJECT_WORDS", "SKILL_SAMPLERS", "skill_of", "training_family"]
+__all__ = ["DEFAULT_SKILLS", "PAPER_OBJECT_WORDS", "SKILL_SAMPLERS", "skill_of", "training_family"]

@@ -25,6 +25,12 @@ SKILL_SAMPLERS: dict[str, Callable[[np.random.Generator, int], SkillVariant]] = 
     "slide": sample_slide,
 }
 
+#: The skills `training_family` draws by default: those of the bundled prior's dataset.
+#: "slide" was added after that prior was trained; it is opt-in (`skills=`), so that
+#: `make policy` still rebuilds the bundled prior's data (each skill draws from its own
+#: stream, keyed by its index above, so leaving one out changes no other variant).
+DEFAULT_SKILLS: tuple[str, ...] = ("close_lid", "close_door", "drag", "wipe", "place", "pick", "push")
+
 #: Words naming the paper tasks' objects: no family prompt contains one.
 PAPER_OBJECT_WORDS = ("laptop", "microwave", "basket", "tissue", "iron", "curtain", "bear", "doll", "bowl", "stove",
                       "banana", "plate")
@@ -54,13 +60,13 @@ def training_family(variants_per_skill: int = 8, seed: int = 0, skills: tuple[st
     Args:
         variants_per_skill: variants per skill (>= 1).
         seed: the family's seed (>= 0); each skill draws from SeedSequence(seed, spawn_key=(skill index,)).
-        skills: a subset of `SKILL_SAMPLERS` (default: all).
+        skills: a subset of `SKILL_SAMPLERS` (default: `DEFAULT_SKILLS`).
     """
     if isinstance(variants_per_skill, bool) or not isinstance(variants_per_skill, (int, np.integer)) or variants_per_skill < 1:
         raise ValidationError(f"variants_per_skill: {variants_per_skill!r}, expected a positive integer")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValidationError(f"seed: {seed!r}, expected a non-negative integer")
-    chosen = tuple(SKILL_SAMPLERS) if skills is None else tuple(skills)
+    chosen = DEFAULT_SKILLS if skills is None else tuple(skills)
     unknown = [s for s in chosen if s not in SKILL_SAMPLERS]
     if unknown or not chosen:
         raise ValidationError(f"skills: {list(chosen)}, expected a non-empty subset of {list(SKILL_SAMPLERS)}")
