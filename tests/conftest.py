@@ -44,17 +44,19 @@ def bundled_demo_path() -> Path:
 
 
 def clean_human_demo(task_name: str, solver=None):  # noqa: ANN001, ANN201
-    """(task, human, robot demo): the task's synthetic human with perfect capture (seed 0),
-    retargeted with the tool offset that recovers its grasp point."""
+    """(task, human, robot demo): the task's robot-plan synthetic human (the expert's plan
+    with a hand attached, `strategy="robot_plan"`) with perfect capture (seed 0),
+    retargeted with the tool offset that recovers its grasp point: a demo the executor
+    can replay exactly. The default human (a person, issue 12) is not that."""
     import numpy as np
 
     from demodiffusion_core.demo import retarget_to_robot
-    from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
+    from demodiffusion_core.sim.human import HumanDemoParams, synthesize_demo
     from demodiffusion_core.sim.tasks import make_task
     from demodiffusion_core.types import RetargetParams
 
     task = make_task(task_name)
-    params = HumanDemoParams().clean()
+    params = HumanDemoParams(strategy="robot_plan").clean()
     human = synthesize_demo(task, params, np.random.default_rng(0))
-    demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))), solver)
+    demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(params.grasp_point())), solver)
     return task, human, demo

@@ -168,7 +168,9 @@ def test_human_demo_clean_and_overrides(capsys, toy, tmp_path) -> None:
              "--set", "lateral_offset=[0.01, 0.0]", "--json")
     scene = json.loads((tmp_path / "clean.scene.json").read_text())
     assert scene["params"]["noise_sigma_m"] == 0.0 and scene["params"]["lateral_offset"] == [0.01, 0.0]
-    assert scene["retarget_tool_offset"][0] == pytest.approx(0.01)
+    # One Panda tool offset for every human: the grasp-point override does not change it.
+    assert scene["retarget_tool_offset"] == pytest.approx([0.0, 0.0, 0.12])
+    assert scene["true_grasp_point"][0] == pytest.approx(0.01)
     assert scene["invalid_keypoints"] == 0 and np.isfinite(np.load(out)).all()
     message = run_fails(capsys, "sim", "human-demo", "--task", "pick_box", "--out", str(out), "--set", "bogus=1")
     assert "bogus" in message and "wrist_back" in message

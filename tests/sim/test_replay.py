@@ -18,13 +18,16 @@ import pytest
 from app.cli import main  # first: it selects headless EGL before mujoco is imported
 from demodiffusion_core.robot.ik import IKSolver
 from demodiffusion_core.sim.episodes import episode_seed_sequence
-from demodiffusion_core.sim.human import HumanDemoParams, retarget_tool_offset, synthesize_demo
+from demodiffusion_core.sim.human import HumanDemoParams, synthesize_demo
 from demodiffusion_core.sim.replay import ReplayResult, replay_open_loop, replay_report
 from demodiffusion_core.sim.task import OBJECT_STATE_DIM
 from demodiffusion_core.sim.tasks import make_task
 from demodiffusion_core.types import RetargetParams
 
-CLEAN = HumanDemoParams().clean()
+#: The robot-plan human (the expert's plan with a hand): the replay machinery is checked
+#: on a demo that kinematic retargeting can replay exactly. The default person is
+#: measured in docs/human-model.md, not pinned here.
+CLEAN = HumanDemoParams(strategy="robot_plan").clean()
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +42,7 @@ def banana_demo():
 
 
 def matched(params: HumanDemoParams = CLEAN) -> RetargetParams:
-    return RetargetParams(tool_offset=tuple(retarget_tool_offset(params)))
+    return RetargetParams(tool_offset=tuple(params.grasp_point()))
 
 
 def test_clean_demos_replay_successfully_in_their_nominal_scene(solver, banana_demo) -> None:
@@ -55,7 +58,7 @@ def test_clean_demos_replay_successfully_in_their_nominal_scene(solver, banana_d
     diag = result.diagnostics()
     assert diag["object_max_rise_m"] > 0.10  # it was carried, not pushed
 
-    rows = replay_report(["close_laptop"], [0], solver=solver)
+    rows = replay_report(["close_laptop"], [0], CLEAN, solver=solver)
     assert len(rows) == 1 and rows[0]["success"]
     assert rows[0]["max_tracking_error_mm"] < 10.0 and rows[0]["median_tracking_error_mm"] < 1.0
     assert rows[0]["diagnostics"]["articulation_final_deg"] < 10.0
@@ -89,7 +92,8 @@ def run_cli(capsys, *args: str) -> tuple[int, str, str]:
 
 
 def test_cli_replay_json_keys(capsys) -> None:
-    rc, out, _ = run_cli(capsys, "sim", "replay", "--task", "drag_basket", "--seed", "0", "--json")
+    rc, out, _ = run_cli(capsys, "sim", "replay", "--task", "drag_basket", "--seed", "0", "--strategy", "robot_plan",
+                         "--json")
     assert rc == 0 and out.count("\n") == 1
     r = json.loads(out)
     assert {"seed", "clean", "placement_noise_m", "placement_spread", "results", "success_rate", "seconds"} <= set(r)
