@@ -32,8 +32,9 @@ Hand points (where on the hand the contact is, `HAND_POINTS`):
         `PALM_DEPTH_M` palmar of the bones.
     pinch: midway between the thumb tip (4) and the index tip (8): the object held
         between the two pads.
-    power: the axis of an object in a whole-hand grasp: the centroid of the index,
-        middle and ring MCP, PIP and DIP joints (the fingers wrap around it).
+    power: where an object held in a whole-hand grasp touches the palm: on the palm's
+        skin under the index-ring MCPs; the object lies across the palm there and the
+        fingers close until they touch it (`power_closure`).
     hook: where hooked fingers hold an edge: the centroid of the index, middle and
         ring PIP and DIP joints moved `PAD_DEPTH_M` palmar.
 """
@@ -127,7 +128,39 @@ def _pinch(kp: np.ndarray) -> np.ndarray:
 
 
 def _power(kp: np.ndarray) -> np.ndarray:
-    return kp[[5, 6, 7, 9, 10, 11, 13, 14, 15]].mean(axis=0)
+    mcp = kp[[5, 9, 13]].mean(axis=0)
+    return np.array([mcp[0], mcp[1], _palm(kp)[2]])
+
+
+def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(S,) distances from a point to the segments a[s] -> b[s]."""
+    ab = b - a
+    t = np.clip(((point - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(point - (a + t[:, None] * ab), axis=1)
+
+
+def power_closure(shape: HandShape, flexion: FingerFlexion, radius_m: float) -> float:
+    """The closure at which a whole-hand grasp's fingers touch a cylinder of `radius_m`
+    lying across the palm on the "power" hand point (its axis `radius_m` palmar of it):
+    the first closure where the index, middle or ring finger's skin (`PAD_DEPTH_M`
+    around the bones) reaches the cylinder (grid of 41 closures, then Brent)."""
+
+    def gap(c: float) -> float:
+        kp = palm_frame_keypoints(c, shape, flexion)
+        axis = HAND_POINTS["power"](kp) + np.array([0.0, 0.0, radius_m])
+        a = np.array([kp[4 * f + j] for f in (1, 2, 3) for j in (1, 2, 3)])
+        b = np.array([kp[4 * f + j + 1] for f in (1, 2, 3) for j in (1, 2, 3)])
+        return float(_segment_distance(axis, a, b).min() - PAD_DEPTH_M - radius_m)
+
+    grid = np.linspace(0.0, 1.0, 41)
+    values = np.array([gap(c) for c in grid])
+    touching = np.flatnonzero(values <= 0)
+    if len(touching) == 0:
+        return 1.0
+    i = int(touching[0])
+    if i == 0:
+        return 0.0
+    return float(brentq(gap, grid[i - 1], grid[i], xtol=1e-9))
 
 
 def _hook(kp: np.ndarray) -> np.ndarray:
@@ -469,24 +502,26 @@ class PickBearHuman(HumanStrategy):
     task_name = "pick_bear"
     hand_point = "power"
     flexion = POWER
-    description = ("whole-hand grasp around the bear's neck as around a bottle: the hand from the neck's "
-                   "right side (robot's right), palm toward it, fingers forward wrapping round it, thumb up "
-                   "(the neck's axis along the fist); lifting it 15 cm and holding it there")
-    closure: ClassVar[float] = 0.8
+    description = ("whole-hand grasp around the bear's neck as around a bottle: the palm on the neck's right "
+                   "side (robot's right), fingers forward wrapping round it until they touch it, thumb up (the "
+                   "neck's axis across the palm); lifting it 15 cm and holding it there")
     lift_m: ClassVar[float] = 0.15
 
     def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
         pose = env.body_pose("bear")
-        neck = pose[:3, 3] + pose[:3, 2] * task.geometry.neck_z
+        radius = task.geometry.neck_radius
+        axis = pose[:3, 3] + pose[:3, 2] * task.geometry.neck_z
         up = np.array([0.0, 0.0, 1.0])
         into = np.array([0.0, 1.0, 0.0])  # the palm faces +y: the right hand comes from the neck's -y side
-        ulnar = -up  # thumb up, the neck's axis along the fist
+        ulnar = -up  # thumb up, the neck's axis across the palm
         R = np.column_stack([np.cross(ulnar, into), ulnar, into])  # fingers forward (+x)
+        neck = axis - radius * into  # the neck's surface the palm touches
+        closure = power_closure(b.shape, b.flexion, radius)
         b.place(R, neck - 0.10 * into + 0.05 * up, 0.1, 0.5, contact=False)
         b.place(R, neck, 0.1, APPROACH_S)
-        b.hold(self.closure, FINGER_MOTION_S)
-        b.place(R, neck + self.lift_m * up, self.closure, 0.5)
-        b.hold(self.closure, 1.0)
+        b.hold(closure, FINGER_MOTION_S)
+        b.place(R, neck + self.lift_m * up, closure, 0.5)
+        b.hold(closure, 1.0)
 
 
 class _PickPlaceHuman(HumanStrategy):

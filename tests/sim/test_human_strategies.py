@@ -99,7 +99,7 @@ FIRST_CONTACT = {
     "drag_basket": (("basket_wall_right",), "surface"),
     "wipe_table": (("tissue_geom",), "surface"),
     "iron_right": (("iron_handle",), "inside"),
-    "pick_bear": (("bear_neck",), "inside"),
+    "pick_bear": (("bear_neck",), "surface"),
     "bowl_on_stove": (tuple(f"bowl_wall_{i}" for i in range(12)), "inside"),
     "banana_on_plate": (("banana_middle",), "inside"),
 }
