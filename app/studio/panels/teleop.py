@@ -35,6 +35,9 @@ from server.teleop import TeleopRequest, TeleopTarget
 
 #: Targets per second while the clutch is held (the control rate).
 SEND_HZ = 15.0
+#: The robot and the state line are redrawn every this many sends (7.5 Hz: every
+#: redraw costs each browser a WebGL frame, seconds of CPU with software rendering).
+DRAW_EVERY = 2
 #: Executed TCP points drawn behind the robot.
 TRAIL = 300
 
@@ -223,7 +226,9 @@ class TeleopPanel:
     def _run(self) -> None:
         """Send the gizmo while held, redraw the robot and the state, 15 times a second."""
         period = 1.0 / SEND_HZ
+        tick = 0
         while not self.ctx.closed.wait(period):
+            tick += 1
             sid = self.session_id
             if sid is None:
                 continue
@@ -238,7 +243,8 @@ class TeleopPanel:
                 except ValidationError as exc:
                     self.state.content = f"**target refused** · {exc}"
                     continue
-            self._draw(info)
+            if tick % DRAW_EVERY == 0 or not info.active:
+                self._draw(info)
             if not info.active:
                 self._ended()
                 self.session_id = None
