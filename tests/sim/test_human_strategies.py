@@ -349,3 +349,22 @@ def test_a_pinch_degenerate_for_retargeting_still_gives_a_demo():
     assert len(report.collinear_frames) > 0
     R = np.asarray(demo.wrist_poses)[:, :3, :3]
     np.testing.assert_allclose(np.einsum("tji,tjk->tik", R, R), np.tile(np.eye(3), (len(R), 1, 1)), atol=1e-9)
+
+
+def test_the_whole_hand_grasp_closes_until_the_fingers_touch_the_neck(demos):
+    """Closure from the object: tighter for a thinner neck; once closed, no keypoint (a
+    bone centre) is inside the simulated neck and some finger's skin is on it."""
+    from demodiffusion_core.sim.human_strategies import PAD_DEPTH_M, POWER, power_closure
+
+    closures = [power_closure(HandShape(), POWER, r) for r in (0.03, 0.02, 0.015)]
+    assert 0.0 < closures[0] < closures[1] < closures[2] <= 1.0
+    demo = demos["pick_bear"]
+    env = scene("pick_bear", demo)
+    try:
+        kp = demo.clean_keypoints[demo.contact_frames[1]]  # the hand closed on the neck
+        d = np.array([signed_distance(env.model, env.data, "bear_neck", p) for p in kp])
+    finally:
+        env.close()
+    assert d.min() > -1e-3
+    finger_joints = [6, 7, 8, 10, 11, 12, 14, 15, 16]
+    assert d[finger_joints].min() < PAD_DEPTH_M + 0.003
