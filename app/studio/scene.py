@@ -202,7 +202,7 @@ class StudioScene:
                 self._task_nodes.append(frame)
                 self._body_nodes[body] = frame
                 local = [_in_body(p, T) for p in primitives if p.body == body]
-                self._task_nodes.extend(add_primitives(self._scene, f"/task/{body}", local))
+                add_primitives(self._scene, f"/task/{body}", local)  # removed with their body's frame
         self.task_primitives = len(primitives)
         self.object_poses_shown = {b: T.copy() for b, T in bodies.items()}
         return rig

@@ -472,6 +472,17 @@ def _records(data: bytes, prefix: int, path: Path) -> Iterator[Any]:
         raise McapLogError(f"{path}: damaged MCAP record ({type(exc).__name__}: {exc}); the file is corrupt, not only cut short") from exc
 
 
+def _read_framed(path: str | os.PathLike) -> tuple[Path, bytes, int, bool]:
+    """(path, the file's bytes, its complete-record prefix length, whether it has a footer)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise McapLogError(f"{path}: cannot read ({exc})") from exc
+    prefix, has_footer = complete_prefix_length(data)
+    return path, data, prefix, has_footer
+
+
 def read_mcap(path: str | os.PathLike, *, decode: bool = True) -> McapContents:
     """Read an MCAP file, tolerating a cut-off end (see the module docstring). The whole
     file is read into memory (a rollout log is a few MB).
@@ -481,12 +492,7 @@ def read_mcap(path: str | os.PathLike, *, decode: bool = True) -> McapContents:
         decode: parse JSON messages (others are returned as bytes); when False every
             message's `data` is its raw bytes.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise McapLogError(f"{path}: cannot read ({exc})") from exc
-    prefix, has_footer = complete_prefix_length(data)
+    path, data, prefix, has_footer = _read_framed(path)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     messages: list[McapMessage] = []
@@ -564,12 +570,7 @@ def recover_mcap(path: str | os.PathLike, metadata: Mapping[str, Mapping[str, st
         metadata: extra metadata records (name -> string map) to append, e.g. why the
             file was cut.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise McapLogError(f"{path}: cannot read ({exc})") from exc
-    prefix, has_footer = complete_prefix_length(data)
+    path, data, prefix, has_footer = _read_framed(path)
     if has_footer:
         return RecoveryReport(path, False, -1, len(data), len(data))
     temp = path.with_name(f".{path.name}.recovering")
