@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from demodiffusion_core.evaluation.fidelity import LEVELS, chunks_from_episodes, measure_fidelity
+from demodiffusion_core.version import code_version
 
 #: First held-out seed: far from the training seeds (0..~2000) and the evaluation seeds.
 HELD_OUT_SEED = 900_000
@@ -63,6 +64,7 @@ def run(repeats: int = 1, *, data: Path | None = None, checkpoint: Path | None =
         "checkpoint_sha256": file_hash(path),
         "training_tasks": meta.get("training_tasks", meta.get("prompts")),
         "threads": torch.get_num_threads(),
+        "code_version": code_version(),
         "seconds": time.perf_counter() - start,
     })
     return result
