@@ -10,7 +10,7 @@ OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
 
-.PHONY: install studio demo test bench policy clean verify-lerobot lock
+.PHONY: install studio demo test bench policy policy-tasktrained levers results clean verify-lerobot lock
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -58,13 +58,41 @@ bench: install
 	$(VENV)/bin/demodiffusion bench studio
 	$(VENV)/bin/demodiffusion bench remote_policy
 
-# Reproduce the bundled policy from scratch: the robot dataset (about 10 minutes on
-# 2 cores), then training (about 35-45 minutes). Resumable: run it again after a stop.
+# Reproduce the bundled policy from scratch: the generalist skill family's dataset (2000
+# episodes, no paper task; about 10 minutes on 2 cores), then training (6000 steps, one
+# torch thread: about 31 minutes). Resumable: run it again after a stop.
 DATASET := recordings/sim-dataset
 policy: install
-	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 1600 --seed 0 --out $(DATASET)
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
 	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) --out demodiffusion_core/data/policy-default.ckpt \
-		--loss-plot docs/policy-loss.png --resume
+		--threads 1 --loss-plot docs/policy-loss.png --resume
+
+# The ablation prior "trained on the evaluation tasks": the same recipe on the eight paper
+# tasks' expert data (README "Results"; not bundled).
+TASK_DATASET := recordings/sim-dataset-paper
+policy-tasktrained: install
+	test -f $(TASK_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper --episodes 2000 \
+		--seed 0 --out $(TASK_DATASET)
+	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET) --out recordings/policy-tasktrained.ckpt \
+		--threads 1 --resume
+
+# The refinement-fidelity levers, one at a time (about an hour on 2 cores).
+levers: install
+	$(VENV)/bin/demodiffusion bench levers
+
+# Every table and figure of the README's Results from the current code, under
+# docs/protocol.md (about 45 minutes on 2 cores, plus about 5 per robustness condition);
+# each results file records the commit it came from.
+results: install
+	$(VENV)/bin/demodiffusion bench fidelity --json > docs/results/fidelity-generalist.json
+	$(VENV)/bin/demodiffusion eval --tasks all --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
+		--episodes 8 --seeds 2 --seed 31000 --out docs/results/protocol --plot docs/results/success-vs-k.png
+	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
+		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --keypoint-shift 0.05 --out docs/results/shift-5cm
+	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
+		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --variant thumb-index --out docs/results/thumb-index
+	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
+		--plot docs/results/rollouts-close_laptop.png
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Makes .venv-lerobot on first run: lerobot-dataset
