@@ -39,6 +39,9 @@ if (option) { option.click(); return true; }
 return false;
 """
 
+#: The release demo shipped with the package (for the bad-upload test's file).
+BUNDLED_REAL_DEMO = Path(__file__).resolve().parents[2] / "demodiffusion_core" / "data" / "closelaptop_righthand_3d_keypoints.npy"
+
 pytestmark = pytest.mark.slow
 
 
@@ -197,6 +200,61 @@ def test_pick_scrub_execute_in_the_browser(browser_studio) -> None:
     wait_for(lambda: new.id[-4:] in (history.get_attribute("value") or ""), 30, "the rollout in the history")
     shot("rollout-done", viewer.rollouts.picker.handle)
     assert not viewer.errors, viewer.errors
+
+
+def visible_texts(driver, selector: str) -> list[str]:
+    """Texts of the elements matching `selector` that are displayed."""
+    return driver.execute_script(
+        "return [...document.querySelectorAll(arguments[0])].filter(e => e.offsetParent !== null)"
+        ".map(e => e.textContent)", selector)
+
+
+def test_legend_upload_verdict_and_deselection_in_the_browser(browser_studio, tmp_path) -> None:
+    """The legend is in the page; a refused upload shows one notification (the studio's
+    verdict, no 'File uploaded successfully.' beside it), and choosing the same file again
+    is refused again; a demo deleted through the service (as the REST API does) is
+    deselected in the page with a notice."""
+    from selenium.webdriver.common.by import By
+
+    driver, viewer, service, real_id = browser_studio
+    open_studio(driver, viewer)
+    driver.execute_script(DISMISS_NOTIFICATIONS_JS)
+    legend = wait_for(lambda: driver.find_elements(By.ID, "path-legend"), 30, "the legend")[0]
+    assert "refined preview" in legend.get_attribute("textContent")
+    assert len(legend.find_elements(By.CSS_SELECTOR, "span")) == 8
+
+    # a refused upload, twice with the same file
+    bad = tmp_path / "millimetres.npy"
+    np.save(bad, np.round(np.load(BUNDLED_REAL_DEMO) * 1000).astype(np.int64))
+    file_input = driver.find_element(By.ID, f"file_upload_{viewer.demo.upload._impl.uuid}")
+    for attempt in (1, 2):
+        before = len(viewer.errors)
+        # what the upload button's click does before it opens the file chooser (viser's
+        # client), so that choosing the same file again is a change
+        driver.execute_script("arguments[0].value = arguments[0].defaultValue;", file_input)
+        file_input.send_keys(str(bad))
+        wait_for(lambda: len(viewer.errors) > before, 60, f"upload {attempt} to be refused")
+        assert "millimetres" in viewer.errors[-1] and "Error:" not in viewer.errors[-1]
+        titles = wait_for(lambda: [t for t in visible_texts(driver, "[class*=Notification-title]")
+                                   if "Import demo failed" in t], 30, "the refusal in the page")
+        assert titles
+        time.sleep(1.0)
+        texts = visible_texts(driver, "[class*=Notification-root]")
+        assert not any("uploaded successfully" in t for t in texts), texts
+        driver.save_screenshot(str(ARTIFACTS / f"07-upload-refused-{attempt}.png"))
+        driver.execute_script(DISMISS_NOTIFICATIONS_JS)
+
+    # the selected demo is deleted elsewhere
+    doomed = service.import_demo(Path(BUNDLED_REAL_DEMO).read_bytes(), "doomed.npy", "close_laptop", name="doomed")
+    viewer.pick_demo(doomed.id)
+    assert viewer.wait_idle(60)
+    service.delete_demo(doomed.id)
+    wait_for(lambda: [t for t in visible_texts(driver, "[class*=Notification-title]") if "Demo removed" in t], 30,
+             "the notice that the demo was removed")
+    wait_for(lambda: element(driver, viewer.demo.picker.handle).get_attribute("value") == "(pick a demo)", 30,
+             "the Demo dropdown to be cleared")
+    assert viewer.ctx.selection.demo_id is None
+    driver.save_screenshot(str(ARTIFACTS / "08-demo-deselected.png"))
 
 
 def make_readme_screenshot(out: Path) -> None:
