@@ -29,7 +29,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.teleop.episode import LABELS, save_arrays, trimmed, write_manifest
+from demodiffusion_core.teleop.episode import save_arrays, trimmed, write_manifest
 from demodiffusion_core.teleop.recorder import ARRAYS_NAME, MCAP_NAME
 from server.errors import ConflictError, NotFoundError
 from server.storage import check_id, now_iso, read_json, write_json

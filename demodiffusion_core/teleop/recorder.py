@@ -24,8 +24,6 @@ from demodiffusion_core.logs.mcap_io import scene_entity
 from demodiffusion_core.logs.rollout_log import (
     BASE_FRAME,
     PATH_EXECUTED,
-    TOPIC_PATHS,
-    TOPIC_RESULT,
     RolloutLogger,
     RolloutMetadata,
     _line,
