@@ -86,7 +86,9 @@ def _run_loop(source_factory: Callable, tracker_factory: Callable, seconds: floa
         hand = HandTeleop(source, tracker_factory(), controller)
         hand.set_clutch(True)
         steps = []
-        loop = TeleopLoop(env, controller, env.reset(), before_tick=hand.tick, on_step=steps.append)
+        obs = env.reset()
+        controller.warm_up(obs)  # as the studio does before its loop starts
+        loop = TeleopLoop(env, controller, obs, before_tick=hand.tick, on_step=steps.append)
         start = time.perf_counter()
         loop.start()
         time.sleep(seconds)

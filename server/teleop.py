@@ -214,6 +214,7 @@ class TeleopManager:
             session.loop = TeleopLoop(env, controller, obs, before_tick=before_tick,
                                       on_step=lambda step, s=session: self._on_step(s, step),
                                       on_error=lambda exc, s=session: self._on_error(s, exc), clock=self.clock)
+            controller.warm_up(obs)  # the policy's first call is slow: before the loop, not in it
             with self._lock:
                 self._sessions[session_id] = session
             session.loop.start()

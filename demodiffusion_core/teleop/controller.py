@@ -243,6 +243,18 @@ class TeleopController:
                 return "session stopped"
         return self._message
 
+    def warm_up(self, obs: EnvObservation) -> float:
+        """Run the assist's refinement once on a still chunk (the policy's first call
+        pays for lazy set-up: seconds, which must not stall a running loop); returns
+        the seconds it took (0 without assist)."""
+        if self.config.noise_level == 0:
+            return 0.0
+        start = time.perf_counter()
+        still = np.zeros((self.config.horizon, 8))
+        refine(self.policy, np.stack([features(obs)] * self._history.maxlen), self.prompt, still,
+               self.config.noise_level, torch.Generator().manual_seed(self.config.seed))
+        return time.perf_counter() - start
+
     # ------------------------------------------------------------- the tick
 
     def tick(self, obs: EnvObservation, now: float) -> TeleopCommand:
