@@ -67,12 +67,12 @@ class StoreWatcher:
             name = getattr(getattr(self.ctx.selection.demo, "info", None), "name", selected)
             if gone:
                 self.ctx.selection.demo_id = self.ctx.selection.demo = self.ctx.selection.preview = None
+        self.ctx.emit("demos")  # the lists first: the dropdown then no longer offers the gone demo
         if gone:
             self.deselected.append(selected)
             self.ctx.emit("deselected", selected)
             self.ctx.notify(None, "Demo removed", f"{name} ({selected}) was deleted elsewhere (the API or another "
                             "window); it is no longer selected. Pick another demo.", color="yellow", seconds=10.0)
-        self.ctx.emit("demos")
 
     def _run(self) -> None:
         while not self._stop.wait(self.poll_s) and not self.ctx.closed.is_set():

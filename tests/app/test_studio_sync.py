@@ -51,7 +51,8 @@ def test_the_selected_demo_deleted_elsewhere_is_deselected(synced, real_demo_pat
     assert np.all(np.asarray(look_at) > path.min(axis=0) - 0.1) and np.all(np.asarray(look_at) < path.max(axis=0) + 0.1)
     assert np.linalg.norm(np.subtract(position, look_at)) < 1.5
     service.delete_demo(info.id)
-    wait_for(lambda: viewer.ctx.selection.demo_id is None, 10, "the deleted demo to be deselected")
+    wait_for(lambda: viewer.watcher.deselected[-1:] == [info.id] and "No demo selected" in viewer.demo.info.content,
+             10, "the deleted demo to be deselected")
     assert viewer.watcher.deselected[-1] == info.id
     assert viewer.demo.picker.selected_id is None and info.id not in viewer.demo.picker.ids
     assert viewer.demo.picker.handle.value == "(pick a demo)"
