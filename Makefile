@@ -88,11 +88,13 @@ results: install
 	$(VENV)/bin/demodiffusion eval --tasks all --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
 		--episodes 8 --seeds 2 --seed 31000 --out docs/results/protocol --plot docs/results/success-vs-k.png
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
+		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/demo-scene
+	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --keypoint-shift 0.05 --out docs/results/shift-5cm
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --variant thumb-index --out docs/results/thumb-index
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
-		--plot docs/results/rollouts-close_laptop.png
+		--plot docs/results/rollouts-close_laptop.png --json > docs/results/rollouts-close_laptop.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Makes .venv-lerobot on first run: lerobot-dataset
