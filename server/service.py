@@ -280,6 +280,12 @@ class StudioService:
                 path = Path(path) if path is not None else bundled_checkpoint_path()
                 self._policy, _ = load_policy(path)
                 self._policy_hash = file_hash(path)
+                # The generalist never saw the tasks' prompts: encode them once here, at load,
+                # so that no preview or rollout pays for loading the text encoder.
+                from demodiffusion_core.sim.tasks import TASK_CLASSES
+
+                prompts = [cls.prompt for cls in TASK_CLASSES.values()]
+                self._policy.embed_prompts(prompts, len(prompts))
                 self.config = _with_policy_path(self.config, path)
             return self._policy, str(self._policy_hash), str(self.config.policy_path or self.config.policy_url or "<injected>")
 
