@@ -52,7 +52,10 @@ class StoreWatcher:
             first = self._demos is None
             self._demos = demos_now
             if not first:
-                self._demos_changed({d.id for d in demos})
+                self.ctx.emit("demos")  # the lists first: the dropdown then no longer offers a gone demo
+        # Every poll, not only on a change: a demo selected just as it was deleted (the pick
+        # finishing after the poll that saw the deletion) is caught by the next one.
+        self._deselect_if_gone({d.id for d in demos})
         rollouts_now = rollouts_fingerprint(service.list_rollouts())
         if rollouts_now != self._rollouts:
             first = self._rollouts is None
@@ -60,15 +63,15 @@ class StoreWatcher:
             if not first:
                 self.ctx.emit("rollouts")
 
-    def _demos_changed(self, ids: set[str]) -> None:
+    def _deselect_if_gone(self, ids: set[str]) -> None:
         with self.ctx.lock:
             selected = self.ctx.selection.demo_id
             gone = selected is not None and selected not in ids
             name = getattr(getattr(self.ctx.selection.demo, "info", None), "name", selected)
             if gone:
                 self.ctx.selection.demo_id = self.ctx.selection.demo = self.ctx.selection.preview = None
-        self.ctx.emit("demos")  # the lists first: the dropdown then no longer offers the gone demo
         if gone:
+            self.ctx.emit("demos")  # the dropdown drops the gone demo and shows no selection
             self.deselected.append(selected)
             self.ctx.emit("deselected", selected)
             self.ctx.notify(None, "Demo removed", f"{name} ({selected}) was deleted elsewhere (the API or another "

@@ -134,12 +134,17 @@ def test_drag_the_gizmo_and_the_tcp_follows(teleop_studio):
     assert moved and viewer.teleop._held.is_set()  # the drag holds the clutch
     target = np.array(viewer.teleop.gizmo.position)
 
-    def caught_up() -> float:
-        err = float(np.linalg.norm(_tcp(service, sid)[:3, 3] - np.array(viewer.teleop.gizmo.position)))
-        return err if err < TRACKING_TOLERANCE_M else 0.0
+    def settled() -> bool:  # the drag's last pointer events may still be on their way to the server
+        before = np.array(viewer.teleop.gizmo.position)
+        time.sleep(0.5)
+        return bool(np.allclose(before, viewer.teleop.gizmo.position, atol=1e-4))
 
-    wait_for(caught_up, 30, "the TCP to reach the dragged gizmo")
-    err = float(np.linalg.norm(_tcp(service, sid)[:3, 3] - np.array(viewer.teleop.gizmo.position)))
+    def caught_up() -> tuple[float] | None:
+        err = float(np.linalg.norm(_tcp(service, sid)[:3, 3] - np.array(viewer.teleop.gizmo.position)))
+        return (err,) if err < TRACKING_TOLERANCE_M else None
+
+    wait_for(settled, 30, "the dragged gizmo to settle")
+    (err,) = wait_for(caught_up, 30, "the TCP to reach the dragged gizmo")
     _shot(driver, "teleop-2-dragged.png")
     ActionChains(driver).release().perform()
     wait_for(lambda: not viewer.teleop._held.is_set(), 30, "the clutch to be released with the mouse")

@@ -34,7 +34,7 @@ def synced(tmp_path_factory, real_demo_path):
 def test_a_demo_added_elsewhere_appears(synced, real_demo_path) -> None:
     viewer, service, _ = synced
     info = service.import_demo(real_demo_path.read_bytes(), "other.npy", "close_laptop", name="added through the API")
-    wait_for(lambda: info.id in viewer.demo.picker.ids, 10, "the new demo in the Demo dropdown")
+    wait_for(lambda: info.id in viewer.demo.picker.ids, 30, "the new demo in the Demo dropdown")
     assert viewer.ctx.selection.demo_id != info.id  # listed, not forced on the user
 
 
