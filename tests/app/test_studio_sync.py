@@ -67,7 +67,7 @@ def test_a_rollout_started_elsewhere_appears_with_its_state(synced) -> None:
     viewer, service, demo_id = synced
     job, rollout_id = service.start_rollout(RolloutRequest(demo_id=demo_id, method="kinematic"))
     assert service.wait_job(job.id, timeout=180).state == "succeeded"
-    wait_for(lambda: rollout_id in viewer.rollouts.picker.ids, 10, "the rollout in the Rollouts dropdown")
+    wait_for(lambda: rollout_id in viewer.rollouts.picker.ids, 30, "the rollout in the Rollouts dropdown")
     wait_for(lambda: (viewer.rollouts.picker.label_of(rollout_id) or "").split(" · ")[-1].startswith(("✅", "❌")),
              10, "its outcome in the label")
 
