@@ -64,6 +64,9 @@ class StoreWatcher:
                 self.ctx.emit("rollouts")
 
     def _deselect_if_gone(self, ids: set[str]) -> None:
+        selected = self.ctx.selection.demo_id  # a plain read: the lock (which a preview may hold) only for a change
+        if selected is None or selected in ids:
+            return
         with self.ctx.lock:
             selected = self.ctx.selection.demo_id
             gone = selected is not None and selected not in ids
