@@ -49,19 +49,17 @@ class StoreWatcher:
         demos = service.list_demos()
         demos_now = demos_fingerprint(demos)
         if demos_now != self._demos:
-            first = self._demos is None
+            # The first look emits too: a demo stored between the panels' first listing and
+            # this thread's first poll would otherwise never be shown.
             self._demos = demos_now
-            if not first:
-                self.ctx.emit("demos")  # the lists first: the dropdown then no longer offers a gone demo
+            self.ctx.emit("demos")  # the lists first: the dropdown then no longer offers a gone demo
         # Every poll, not only on a change: a demo selected just as it was deleted (the pick
         # finishing after the poll that saw the deletion) is caught by the next one.
         self._deselect_if_gone({d.id for d in demos})
         rollouts_now = rollouts_fingerprint(service.list_rollouts())
         if rollouts_now != self._rollouts:
-            first = self._rollouts is None
             self._rollouts = rollouts_now
-            if not first:
-                self.ctx.emit("rollouts")
+            self.ctx.emit("rollouts")
 
     def _deselect_if_gone(self, ids: set[str]) -> None:
         selected = self.ctx.selection.demo_id  # a plain read: the lock (which a preview may hold) only for a change
