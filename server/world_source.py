@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from demodiffusion_core.logs.rollout_log import ObjectShape
+from demodiffusion_core.sim.scene import geom_mesh
 
 #: MuJoCo geom type -> ObjectShape kind (planes, the floor, are left out).
 _KINDS = {2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cylinder", 6: "box", 7: "mesh"}
@@ -51,11 +52,7 @@ class SimWorld:
                 continue
             vertices = faces = None
             if kind == "mesh":
-                mid = int(model.geom_dataid[gid])
-                v0, nv = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-                f0, nf = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
-                vertices = np.array(model.mesh_vert[v0:v0 + nv], dtype=np.float64)
-                faces = np.array(model.mesh_face[f0:f0 + nf], dtype=np.int64)
+                vertices, faces = geom_mesh(model, gid)
             self._bodies[body] = bid
             self._shapes.setdefault(body, []).append(ObjectShape(
                 kind=kind, size=np.array(model.geom_size[gid], dtype=np.float64),

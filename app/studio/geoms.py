@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 import viser
 
-from demodiffusion_core.sim.scene import PANDA_BODY_PREFIX
+from demodiffusion_core.sim.scene import PANDA_BODY_PREFIX, geom_mesh
 
 _GEOM = mujoco.mjtGeom
 #: MuJoCo geom types the adapter draws, by the name used in `Primitive.kind`.
@@ -80,11 +80,8 @@ def scene_primitives(model: mujoco.MjModel, data: mujoco.MjData, *, skip_robot: 
             continue
         vertices = faces = None
         if kind == "mesh":
-            mid = int(model.geom_dataid[gid])
-            v0, nv = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-            f0, nf = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
-            vertices = np.array(model.mesh_vert[v0:v0 + nv], dtype=np.float32)
-            faces = np.array(model.mesh_face[f0:f0 + nf], dtype=np.uint32)
+            vertices, faces = geom_mesh(model, gid)
+            vertices, faces = vertices.astype(np.float32), faces.astype(np.uint32)
         out.append(Primitive(
             name=model.geom(gid).name or f"geom{gid}",
             body=body,

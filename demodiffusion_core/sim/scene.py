@@ -313,6 +313,15 @@ def _add_lights(spec: mujoco.MjSpec) -> None:
         )
 
 
+def geom_mesh(model: mujoco.MjModel, gid: int) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh geom's (V, 3) float64 vertices (its mesh frame, m) and (F, 3) int64 triangles."""
+    mid = int(model.geom_dataid[gid])
+    v0, nv = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
+    f0, nf = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
+    return (np.array(model.mesh_vert[v0:v0 + nv], dtype=np.float64),
+            np.array(model.mesh_face[f0:f0 + nf], dtype=np.int64))
+
+
 def look_at_quat(eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0, 0, 1)) -> np.ndarray:
     """Orientation (w, x, y, z) of a MuJoCo camera at `eye` looking at `target`.
 
