@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from app.output import emit
+from app.output import emit, warn
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.capture.keypoints2d import save_keypoints2d
 from demodiffusion_core.capture.process import ProcessConfig, process_demo
@@ -29,6 +29,7 @@ from demodiffusion_core.capture.video import MAX_DROP_FRACTION
 from demodiffusion_core.errors import DemoDiffusionError, ValidationError
 from demodiffusion_core.hand.estimators.base import HandEstimator
 from demodiffusion_core.hand.io import save_npz
+from demodiffusion_core.hand.plausibility import check_hand
 
 ESTIMATORS = ("mediapipe", "imported")
 
@@ -144,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     kp_path = save_keypoints2d(report.keypoints2d, out / "keypoints2d.npz")
     text = json.dumps(summary, indent=2).encode()
     report_path = atomic_write(out / "report.json", lambda f: f.write(text))
+    warnings = warn(f.message for f in check_hand(traj))
     if args.json:  # the readable output lists them itself
         for note in report.notes:
             print(f"note: {note}", file=sys.stderr)
@@ -151,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         "frames": summary["frames"], "rate_hz": summary["rate_hz"], "valid_fraction": summary["valid_fraction"],
         "reprojection_error_px": summary["triangulation"]["reprojection_error_px"],
         "views": {v: {"frames": d["frames"], "frames_with_hand": d["frames_with_hand"]} for v, d in summary["views"].items()},
-        "notes": summary["notes"], "seconds": summary["seconds"],
+        "notes": summary["notes"], "warnings": warnings, "seconds": summary["seconds"],
         "hand": str(hand_path), "keypoints2d": str(kp_path), "report": str(report_path),
     }
     emit(result, args.json, _human)

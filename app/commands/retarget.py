@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.output import emit
+from app.output import emit, warn
 from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import DemoDiffusionError
 from demodiffusion_core.hand.io import RELEASE_RATE_HZ, load_hand_trajectory
@@ -70,9 +70,7 @@ def run(args: argparse.Namespace) -> int:
     solver = IKSolver()
     demo = retarget_to_robot(hand, params, solver, use_gripper_symmetry=not args.exact_rotation)
     reach = check_reach(demo.ik.reachable)
-    warnings = [f.message for f in findings + ((reach,) if reach is not None else ())]
-    for warning in warnings:
-        print(f"warning: {warning}", file=sys.stderr)
+    warnings = warn(f.message for f in findings + ((reach,) if reach is not None else ()))
     seconds = time.perf_counter() - start
     result = demo.summary() | {"invalid_keypoints": load_report.invalid_keypoints, "warnings": warnings,
                                "seconds": seconds}

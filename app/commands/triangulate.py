@@ -14,13 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from app.output import emit
+from app.output import emit, warn
 from demodiffusion_core.capture.keypoints2d import load_keypoints2d
 from demodiffusion_core.hand.filtering import HandFilter
 from demodiffusion_core.capture.rig import load_rig
 from demodiffusion_core.capture.triangulation import TriangulationConfig, to_hand_trajectory, triangulate
 from demodiffusion_core.errors import DemoDiffusionError
 from demodiffusion_core.hand.io import RELEASE_RATE_HZ, save_npz
+from demodiffusion_core.hand.plausibility import check_hand
 from demodiffusion_core.types import SMOOTHINGS
 
 
@@ -92,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     if hand_filter is not None:
         traj, filtering = hand_filter.apply(traj)
     out = save_npz(traj, args.out)
+    warnings = warn(f.message for f in check_hand(traj))
     summary = tri.summary()
     result = {
         "frames": summary["frames"],
@@ -105,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         "filtering": filtering,
         "output_valid_fraction": float(traj.valid.mean()),
         "out": str(out),
+        "warnings": warnings,
         "seconds": time.perf_counter() - start,
     }
     emit(result, args.json, _human)

@@ -127,3 +127,28 @@ def test_bad_files_exit_2(capsys, scene, tmp_path) -> None:
     assert main(["triangulate", "--rig", str(tmp_path / "none.json"), "--keypoints2d", str(kp_path),
                  "--out", str(tmp_path / "h.npz")]) == 2
     assert "no such rig file" in capsys.readouterr().err
+
+
+def test_a_rig_calibrated_in_millimetres_is_flagged(capsys, scene, tmp_path) -> None:
+    """The same views with every camera position written in millimetres triangulate a hand
+    1000x too large: the command still writes it, and warns naming the unit (issue 13)."""
+    from dataclasses import replace
+
+    from demodiffusion_core.capture.rig import CameraRig
+
+    rig, _, _, rig_path, kp_path = scene
+    cams = []
+    for cam in rig.cameras:
+        T = np.array(cam.T_world_cam)
+        T[:3, 3] *= 1000.0
+        cams.append(replace(cam, T_world_cam=T))
+    mm_path = save_rig(CameraRig(tuple(cams), rig.world), tmp_path / "rig-mm.json")
+    common = ["--keypoints2d", str(kp_path), "--no-filter", "--rate", "15", "--json"]
+    ok = run_json(capsys, "triangulate", "--rig", str(rig_path), "--out", str(tmp_path / "m.npz"), *common)
+    assert ok["warnings"] == []
+    assert main(["triangulate", "--rig", str(mm_path), "--out", str(tmp_path / "mm.npz"), *common]) == 0
+    captured = capsys.readouterr()
+    r = json.loads(captured.out)
+    assert len(r["warnings"]) == 1 and "millimetres" in r["warnings"][0]
+    assert "warning:" in captured.err and "millimetres" in captured.err
+    assert (tmp_path / "mm.npz").exists()

@@ -209,6 +209,7 @@ def test_cli_process_demo_writes_hand_and_report(world, videos, tmp_path: Path, 
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["frames"] == FRAMES and result["valid_fraction"] > 0.8
+    assert result["warnings"] == []  # a hand of the right size within the robot's reach
     traj, _ = load_npz(result["hand"])
     assert np.median(_errors_mm(traj, truth)) < 5.0
     report = json.loads(Path(result["report"]).read_text())
@@ -240,6 +241,7 @@ def test_cli_process_demo_with_mediapipe_on_a_drawn_stereo_pair(tmp_path: Path, 
     assert np.median(depth) == pytest.approx(DEPTH_M, rel=0.03)
     assert np.all(np.abs(depth - DEPTH_M) < 0.1 * DEPTH_M)
     assert result["reprojection_error_px"]["median"] < 3.0
+    assert result["warnings"] == []  # the drawn hand has a hand's size (8-9 cm palm)
 
 
 def test_cli_offset_aligns_a_camera_that_started_late(world, videos, tmp_path: Path, capsys) -> None:
