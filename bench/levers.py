@@ -24,7 +24,9 @@ from pathlib import Path
 import torch
 
 from bench.fidelity import EPISODES_PER_TASK, OPEN_LOOP, _expert_episodes
+from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.evaluation.fidelity import LEVELS, chunks_from_episodes, measure_fidelity
+from demodiffusion_core.version import code_version
 
 #: name -> config overrides of the "default" config.
 VARIANTS: dict[str, dict] = {
@@ -32,20 +34,35 @@ VARIANTS: dict[str, dict] = {
     "quantile": {"action_normalization": "quantile", "clip_sample": 3.0},
     "std": {"action_normalization": "std", "clip_sample": 5.0},
     "std-x0": {"action_normalization": "std", "clip_sample": 5.0, "prediction": "sample"},
+    "std-position": {"action_normalization": "std", "clip_sample": 5.0, "action_representation": "position"},
+    "std-h16": {"action_normalization": "std", "clip_sample": 5.0, "horizon": 16},
 }
 DATASET_EPISODES = 480
 TRAIN_STEPS = 1500
 
 
-def run(repeats: int = 1, *, data: Path | None = None) -> dict:
-    """Train every variant on `data` (default: a fresh 480-episode paper-task dataset)
-    and measure its fidelity; `repeats` is unused."""
+def select_variants(variants: str | None) -> dict[str, dict]:
+    """The VARIANTS named in a comma-separated list (None or "all": every one, in order)."""
+    if variants is None or variants.strip() == "all":
+        return dict(VARIANTS)
+    names = [n.strip() for n in variants.split(",") if n.strip()]
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown or not names:
+        raise ValidationError(f"--variants: unknown {', '.join(unknown) or '(none given)'}, "
+                              f"expected a comma-separated list of {', '.join(VARIANTS)}")
+    return {n: VARIANTS[n] for n in dict.fromkeys(names)}
+
+
+def run(repeats: int = 1, *, data: Path | None = None, variants: str | None = None) -> dict:
+    """Train the chosen variants (default: all) on `data` (default: a fresh 480-episode
+    paper-task dataset) and measure their fidelity; `repeats` is unused."""
     from demodiffusion_core.policy.checkpoint import load_policy
     from demodiffusion_core.policy.config import get_config
     from demodiffusion_core.policy.train import train
     from demodiffusion_core.sim.dataset import DatasetConfig, generate_dataset
 
     del repeats
+    chosen = select_variants(variants)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(data) if data else Path(tmp) / "data"
@@ -53,7 +70,7 @@ def run(repeats: int = 1, *, data: Path | None = None) -> dict:
             generate_dataset(folder, DatasetConfig(episodes=DATASET_EPISODES, seed=0, family="paper", workers=2))
         episodes = _expert_episodes(EPISODES_PER_TASK)
         rows = {}
-        for name, overrides in VARIANTS.items():
+        for name, overrides in chosen.items():
             config = get_config("default").with_(train_steps=TRAIN_STEPS, **overrides)
             ckpt = Path(tmp) / f"{name}.ckpt"
             result = train(config, folder, ckpt)
@@ -63,9 +80,13 @@ def run(repeats: int = 1, *, data: Path | None = None) -> dict:
             fid = measure_fidelity(policy, chunks, LEVELS, seeds=4, open_loop=OPEN_LOOP)
             rows[name] = {"overrides": overrides, "final_loss": result.final_loss, "train_seconds": result.seconds,
                           "tcp_deviation_mm": fid["tcp_deviation_mm"],
-                          "gripper_flip_fraction": fid["gripper_flip_fraction"]}
+                          "gripper_flip_fraction": fid["gripper_flip_fraction"],
+                          "per_task_median_mm_at_0.2": fid["per_task_median_mm"]["0.2"],
+                          "horizon": c.horizon, "chunks": fid["chunks"]}
     return {"variants": rows, "train_steps": TRAIN_STEPS, "dataset_episodes": DATASET_EPISODES,
-            "threads": torch.get_num_threads(), "seconds": time.perf_counter() - start}
+            "data": str(data) if data else None, "held_out_episodes": len(episodes),
+            "threads": torch.get_num_threads(), "code_version": code_version(),
+            "seconds": time.perf_counter() - start}
 
 
 def describe(r: dict) -> str:
@@ -73,6 +94,6 @@ def describe(r: dict) -> str:
              "TCP deviation median / p90, mm"]
     for name, row in r["variants"].items():
         cells = "  ".join(f"k={k}: {d['median']:5.1f} / {d['p90']:5.1f}" for k, d in row["tcp_deviation_mm"].items())
-        lines.append(f"  {name:9s} {cells}")
+        lines.append(f"  {name:12s} {cells}")
     lines.append(f"  ({r['seconds'] / 60:.0f} min)")
     return "\n".join(lines)

@@ -6,21 +6,20 @@ import pytest
 import torch
 
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.policy.config import get_config
 from demodiffusion_core.policy.data import load_windows
 from demodiffusion_core.policy.train import train
 from demodiffusion_core.refine import refine
-from tests.policy.conftest import HashingEncoder, write_dataset
+from tests.policy.conftest import HashingEncoder, tiny_config, write_dataset
 
 
-@pytest.fixture(scope="module", params=["tiny", "tiny-flow"])
+@pytest.fixture(scope="module", params=["tiny", "tiny-flow", "tiny+position"])
 def policy_and_data(request, tmp_path_factory):
     import torch
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("refine")
     data = write_dataset(root / "data")
-    train(get_config(request.param).with_(train_steps=30), data, root / "p.ckpt", encoder=HashingEncoder())
+    train(tiny_config(request.param).with_(train_steps=30), data, root / "p.ckpt", encoder=HashingEncoder())
     from demodiffusion_core.policy.checkpoint import load_policy
 
     policy, _ = load_policy(root / "p.ckpt")

@@ -20,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=5, help="repeats; the best time is kept")
     p.add_argument("--data", type=Path, help="fidelity: a dataset folder of expert episodes (default: held-out scenes)")
     p.add_argument("--checkpoint", type=Path, help="fidelity: the policy checkpoint (default: the bundled policy)")
+    p.add_argument("--variants", help="levers: comma-separated variant names (default: all)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -27,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     module = importlib.import_module(f"bench.{args.name}")
     accepted = inspect.signature(module.run).parameters
-    options = {k: v for k, v in (("data", args.data), ("checkpoint", args.checkpoint)) if v is not None}
+    options = {k: v for k, v in (("data", args.data), ("checkpoint", args.checkpoint),
+                                                ("variants", args.variants)) if v is not None}
     unknown = sorted(set(options) - set(accepted))
     if unknown:
         raise ValidationError(f"bench {args.name} takes no --{', --'.join(unknown)}")

@@ -5,12 +5,14 @@ from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.action_space import REPRESENTATIONS
 
 Objective = Literal["ddim", "flow"]
 Prediction = Literal["epsilon", "sample"]
 
 #: What a checkpoint written before a field existed was trained with.
-LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "clip_sample": 1.0}
+LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "clip_sample": 1.0,
+                 "action_representation": "velocity"}
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,12 @@ class PolicyConfig:
         clip_sample: DDIM clamps its x0 estimate to [-clip_sample, clip_sample]
             (normalized units) at every step: 5 standard deviations by default
             (with min-max normalization, 1 was the data's whole range).
+        action_representation: what the network models (`policy.action_space`):
+            "velocity" (the DROID joint-velocity chunk itself) or "position" (each
+            chunk as joint displacements from its starting configuration,
+            p_i = dt sum_{j<=i} v_j). The normalizer statistics, the training targets
+            and refinement's noising live in that representation; sample/refine take
+            and return velocity chunks either way.
         down_dims: channel widths of the U-Net levels.
         kernel_size: 1-D convolution kernel.
         n_groups: GroupNorm groups.
@@ -62,6 +70,7 @@ class PolicyConfig:
     action_normalization: str = "std"
     prediction: str = "epsilon"
     clip_sample: float = 5.0
+    action_representation: str = "velocity"
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 3
     n_groups: int = 8
@@ -89,6 +98,9 @@ class PolicyConfig:
                                   "expected 'minmax', 'quantile' or 'std'")
         if self.prediction not in ("epsilon", "sample"):
             raise ValidationError(f"prediction: {self.prediction!r}, expected 'epsilon' or 'sample'")
+        if self.action_representation not in REPRESENTATIONS:
+            raise ValidationError(f"action_representation: {self.action_representation!r}, "
+                                  f"expected one of {', '.join(repr(r) for r in REPRESENTATIONS)}")
         if not self.clip_sample > 0:
             raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":

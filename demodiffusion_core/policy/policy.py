@@ -12,6 +12,8 @@ every case, so a seed gives the same result whichever way a caller reaches level
 
 Shapes: obs (B, n_obs_steps, obs_dim) raw features (`policy.features`), prompts a
 string or B strings, actions (B, H, 8) raw DROID actions (rad/s, gripper in [0, 1]).
+Whatever `config.action_representation` the network models internally (velocity or
+position chunks, `policy.action_space`), these public chunks are velocity chunks.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ from torch import nn
 
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.action_space import from_model_space, to_model_space
 from demodiffusion_core.policy.config import PolicyConfig
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.schedules import (
@@ -44,7 +47,8 @@ class DiffusionPolicy(nn.Module):
     Args:
         config: the policy's configuration.
         obs_normalizer: (obs_dim,) statistics of the observation features.
-        action_normalizer: (8,) statistics of the actions.
+        action_normalizer: (8,) statistics of the actions in the network's
+            representation (`config.action_representation`: velocities or positions).
         prompt_embeddings: cached sentence embeddings of known prompts (384,).
     """
 
@@ -161,11 +165,16 @@ class DiffusionPolicy(nn.Module):
         if n == 0:
             return init_actions.copy()
         cond = self.condition(torch.from_numpy(self.obs_normalizer.normalize(obs)).float(), self.embed_prompts(prompts, B))
-        a = None if n == c.inference_steps else torch.from_numpy(self.action_normalizer.normalize(init_actions)).float()
+        a = None if n == c.inference_steps else torch.from_numpy(self.normalize_actions(init_actions)).float()
         x = self._denoise(eps, a, n, cond)
-        out = self.action_normalizer.denormalize(x.double().numpy())
+        out = from_model_space(self.action_normalizer.denormalize(x.double().numpy()), c.action_representation)
         out[..., GRIPPER] = np.clip(out[..., GRIPPER], 0.0, 1.0)
         return out
+
+    def normalize_actions(self, actions: np.ndarray) -> np.ndarray:
+        """(..., H, 8) raw velocity chunks -> the network's normalized representation
+        (`config.action_representation`, then the action normalizer)."""
+        return self.action_normalizer.normalize(to_model_space(actions, self.config.action_representation))
 
     def _denoise(self, eps: torch.Tensor, a: torch.Tensor | None, n: int, cond: torch.Tensor) -> torch.Tensor:
         """Run the last n of the S steps. a is the normalized chunk to noise (None: start

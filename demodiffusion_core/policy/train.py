@@ -23,6 +23,7 @@ import torch
 
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.action_space import to_model_space
 from demodiffusion_core.policy.checkpoint import save_checkpoint
 from demodiffusion_core.policy.config import PolicyConfig
 from demodiffusion_core.policy.data import TrainingWindows, load_windows
@@ -50,7 +51,8 @@ class TrainResult:
 def build_policy(config: PolicyConfig, windows: TrainingWindows, encoder: PromptEncoder | None = None) -> DiffusionPolicy:
     """A fresh policy with normalizers fitted on the windows and the prompts embedded."""
     obs_norm = Normalizer.fit(windows.obs.reshape(-1, windows.obs.shape[-1]))
-    act_norm = Normalizer.fit(windows.actions.reshape(-1, windows.actions.shape[-1]), config.action_normalization)
+    modelled = to_model_space(windows.actions, config.action_representation)  # statistics of what the net models
+    act_norm = Normalizer.fit(modelled.reshape(-1, modelled.shape[-1]), config.action_normalization)
     embeddings = (encoder or PromptEncoder()).encode(list(windows.prompts))
     torch.manual_seed(config.seed)
     return DiffusionPolicy(config, obs_norm, act_norm, dict(zip(windows.prompts, embeddings)))
@@ -147,7 +149,7 @@ def train(
         losses, step, elapsed_before = list(state["losses"]), state["step"], state["seconds"]
 
     obs = torch.from_numpy(policy.obs_normalizer.normalize(windows.obs)).float()
-    actions = torch.from_numpy(policy.action_normalizer.normalize(windows.actions)).float()
+    actions = torch.from_numpy(policy.normalize_actions(windows.actions)).float()
     text = torch.from_numpy(np.stack([policy.prompt_embeddings[p] for p in windows.prompts]))
     prompt_index = torch.from_numpy(windows.prompt_index).long()
     policy.train()

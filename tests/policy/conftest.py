@@ -27,6 +27,16 @@ class HashingEncoder:
         return np.asarray(out, dtype=np.float32).reshape(-1, EMBED_DIM)
 
 
+def tiny_config(param: str):
+    """A test config from a fixture parameter "NAME" or "NAME+REPRESENTATION" (e.g.
+    "tiny+position": the tiny config modelling position chunks)."""
+    from demodiffusion_core.policy.config import get_config
+
+    name, _, representation = param.partition("+")
+    config = get_config(name)
+    return config.with_(action_representation=representation) if representation else config
+
+
 def train_tiny_policy(root: Path):
     """A 20-step tiny policy trained on the toy dataset under `root` (fast; its outputs
     are arbitrary): (checkpoint path, policy with the hashing prompt encoder)."""

@@ -11,12 +11,13 @@ from demodiffusion_core.policy.config import get_config
 from demodiffusion_core.policy.data import action_chunks, load_windows
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.train import train
+from tests.policy.conftest import tiny_config
 
 
-@pytest.fixture(scope="module", params=["tiny", "tiny-flow", "tiny-sample"])
+@pytest.fixture(scope="module", params=["tiny", "tiny-flow", "tiny-sample", "tiny+position"])
 def trained(request, toy_dataset, encoder, tmp_path_factory):
     out = tmp_path_factory.mktemp("ckpt") / f"{request.param}.ckpt"
-    config = get_config(request.param).with_(train_steps=150)
+    config = tiny_config(request.param).with_(train_steps=150)
     result = train(config, toy_dataset, out, encoder=encoder)
     policy, meta = load_policy(out)
     return result, policy, meta, out
