@@ -9,8 +9,11 @@ to the ready posture, and runs a `TeleopLoop` at 15 Hz in a thread:
 - mode "gizmo": targets come from `target(...)` (the studio gizmo, or REST clients:
   a stream of targets is the held clutch; when they stop for 0.5 s the dead-man stop
   brings zero velocity);
-- mode "hand": the live hand drives the targets. With a rig (`rig_id`) its cameras
-  are opened (`camera_sources`) and MediaPipe runs per view in video mode; on the
+- mode "hand": the live hand drives the targets, pipelined beside the loop
+  (`HandTeleop(budget_s=...)`: slow estimation lowers how often the hand is sampled,
+  not the control rate). With a rig (`rig_id`) its cameras are opened
+  (`camera_sources`) and MediaPipe runs per view in video mode (`LIVE_MEDIAPIPE`:
+  one hand, the lite landmark model; views in parallel threads); on the
   simulator without a rig, the simulated capture rig watches a synthetic operator
   performing the task (synthetic estimator). The clutch is the operator's
   (`clutch(...)`, the panel's button); a lost hand lets the dead-man stop act. The
@@ -114,6 +117,10 @@ class TeleopInfo(BaseModel):
     plan_ms_mean: float | None = Field(None, description="IK + chunk + refinement per tick, mean of the last 100")
     hand_frames: int | None = None
     hand_tracked: int | None = None
+    hand_keypoints: list[list[float] | None] | None = Field(
+        None, description="hand mode: the live triangulated, filtered hand (21 keypoints [x, y, z], metres, robot "
+        "base frame; null where not valid) of the newest capture; null with no hand yet")
+    hand_time: float | None = Field(None, description="capture time of hand_keypoints, seconds on the loop's clock")
     error: str | None = None
 
 
@@ -231,21 +238,29 @@ class TeleopManager:
     def _hand(self, request: TeleopRequest, rig: Any, controller: TeleopController, session: _Session) -> HandTeleop:
         from demodiffusion_core.teleop.hand import CameraHandSource, ImageViews, LiveHandTracker
 
+        from demodiffusion_core.teleop.hand import LIVE_MEDIAPIPE, PIPELINE_BUDGET_FRACTION
+
+        budget = PIPELINE_BUDGET_FRACTION / controller.config.rate_hz
         if rig is None:  # the simulator: its capture rig watches a synthetic operator
             from demodiffusion_core.sim.operator import SimulatedHandCameras, SyntheticOperator
 
             operator = SyntheticOperator.for_task(request.task, request.seed)
             cams = SimulatedHandCameras(operator, rng=np.random.default_rng(request.seed), start_on_first_read=False)
             session.on_clutch = lambda: cams.begin(self.clock())  # it performs once the clutch is pressed
-            return HandTeleop(cams, LiveHandTracker(cams.rig, operator.retarget_params()), controller)
+            hand = HandTeleop(cams, LiveHandTracker(cams.rig, operator.retarget_params()), controller,
+                              budget_s=budget, clock=self.clock)
+            session.closers.append(hand.close)
+            return hand
         from demodiffusion_core.capture.live import open_sources
         from demodiffusion_core.hand.estimators.mediapipe import MediaPipeEstimator
 
         sources = (self._camera_sources or open_sources)(rig)
-        views = ImageViews(MediaPipeEstimator(), [s.name for s in sources]).__enter__()
+        views = ImageViews(MediaPipeEstimator(LIVE_MEDIAPIPE), [s.name for s in sources]).__enter__()
         source = CameraHandSource(sources, views, self.clock)
-        session.closers += [source.close, lambda: views.__exit__(None, None, None)]
-        return HandTeleop(source, LiveHandTracker(rig), controller)
+        hand = HandTeleop(source, LiveHandTracker(rig), controller, budget_s=budget, clock=self.clock)
+        # the pipeline's worker ends before the cameras and graphs it reads from close
+        session.closers += [hand.close, source.close, lambda: views.__exit__(None, None, None)]
+        return hand
 
     def stop(self, session_id: str) -> TeleopInfo:
         """End the session: zero velocity, the episode written, the robot released."""
@@ -327,6 +342,10 @@ class TeleopManager:
             error = s.error
             active = s.active
         hand = s.hand
+        tracked = hand.last if hand is not None else None
+        keypoints = None
+        if tracked is not None and active:
+            keypoints = [p.tolist() if np.isfinite(p).all() else None for p in np.asarray(tracked.keypoints)]
         clutch = hand.clutch if hand is not None else (s.controller.state in ("ramping", "engaged"))
         return TeleopInfo(
             session_id=s.id, episode_id=s.episode_id, mode=s.request.mode, robot=s.request.robot, task=s.request.task,
@@ -339,7 +358,7 @@ class TeleopManager:
             latency_ms_p50=1e3 * lat[len(lat) // 2] if lat else None,
             plan_ms_mean=float(np.mean(plan)) if plan else None,
             hand_frames=hand.frames if hand is not None else None, hand_tracked=hand.tracked if hand is not None else None,
-            error=error)
+            hand_keypoints=keypoints, hand_time=tracked.time if keypoints is not None else None, error=error)
 
     # ------------------------------------------------------------------ internals
 
@@ -391,6 +410,7 @@ class TeleopManager:
         try:
             if s.loop is not None:
                 s.loop.stop()
+            s.controller.close()
             for close in s.closers:
                 close()
             success = None

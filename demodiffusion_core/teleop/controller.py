@@ -23,7 +23,11 @@ gripper command, into one action for a `RobotEnvironment`:
    more than `start_max_joint_delta` away while engaged is refused (re-engage).
    With DemoDiffusion assist (`noise_level` k > 0) the retargeted chunk toward the
    target (H actions) is refined at k by the policy, conditioned on the live
-   observation (`refine.refine`), and its first action is sent.
+   observation (`refine.refine`), in a worker beside the loop (`teleop.assist`): the
+   tick waits for it until the period's `deadline` and otherwise sends the next
+   action of the newest refined chunk (the policy's plan for this tick), so a
+   refinement that takes most of a period does not lower the control rate. Without
+   a deadline (`step_once`) it waits, and the refined chunk's first action is sent.
 
 The gripper command is binarized as in rollouts (closed when >= 0.5). Every action
 still goes through the robot's own safety layer; this controller never bypasses it.
@@ -48,6 +52,7 @@ from demodiffusion_core.refine import refine
 from demodiffusion_core.robot.ik import IKSolver, pose_errors
 from demodiffusion_core.robot.interface import EnvObservation
 from demodiffusion_core.rollout import GRIPPER_CLOSE_AT, features
+from demodiffusion_core.teleop.assist import AssistPlanner, RefinedChunk
 from demodiffusion_core.teleop.pose import check_target_pose
 
 TeleopState = Literal["idle", "refused", "ramping", "engaged", "deadman", "estopped", "stopped"]
@@ -137,9 +142,13 @@ class TeleopCommand:
         message: why (shown to the operator).
         input_time: capture time of the input this action follows (None: no input).
         q_goal: (7,) IK of the target, when one was solved.
-        retargeted: (H, 8) chunk toward the target (engaged, assist on), else (1, 8).
-        refined: the chunk after refinement (= retargeted without assist).
-        plan_seconds: wall time of IK + chunk + refinement.
+        retargeted: (H - assist_offset, 8) the chunk toward the target from this tick
+            on (engaged, assist on), else (1, 8); `action` is its first row refined.
+        refined: the chunk after refinement, the same rows (= retargeted without assist).
+        plan_seconds: wall time of the tick: IK + chunk (+ waiting for the assist).
+        assist_wait_seconds: of which waiting for the assist's refinement.
+        assist_chunk: assist: the refined chunk the action comes from ...
+        assist_offset: ... and which of its actions was sent (ticks since it was planned).
     """
 
     action: np.ndarray
@@ -150,6 +159,9 @@ class TeleopCommand:
     retargeted: np.ndarray
     refined: np.ndarray
     plan_seconds: float
+    assist_wait_seconds: float = 0.0
+    assist_chunk: RefinedChunk | None = None
+    assist_offset: int | None = None
 
 
 def chunk_toward(q_now: np.ndarray, q_goal: np.ndarray, gripper: float, horizon: int, max_step: np.ndarray,
@@ -197,7 +209,10 @@ class TeleopController:
         self._refused_ticks = 0
         self._gripper: float | None = None
         self._history: deque[np.ndarray] = deque(maxlen=policy.config.n_obs_steps if policy is not None else 1)
-        self._generator = torch.Generator().manual_seed(self.config.seed)
+        self._planner = (AssistPlanner(policy, prompt, self.config.noise_level,
+                                       torch.Generator().manual_seed(self.config.seed))
+                         if self.config.noise_level > 0 else None)
+        self._ticks = 0
         vmax = self.solver.model.limits.velocity * self.config.velocity_scale
         self._max_step = vmax / self.config.rate_hz
 
@@ -255,11 +270,18 @@ class TeleopController:
                self.config.noise_level, torch.Generator().manual_seed(self.config.seed))
         return time.perf_counter() - start
 
+    def close(self) -> None:
+        """End the assist's worker thread (the session is over)."""
+        if self._planner is not None:
+            self._planner.close()
+
     # ------------------------------------------------------------- the tick
 
-    def tick(self, obs: EnvObservation, now: float) -> TeleopCommand:
-        """The action for this control period, given the robot's observation `obs`."""
+    def tick(self, obs: EnvObservation, now: float, deadline: float | None = None) -> TeleopCommand:
+        """The action for this control period, given the robot's observation `obs`;
+        `deadline` (clock time): how long the assist may wait for a refinement."""
         start = time.perf_counter()
+        self._ticks += 1
         q = np.asarray(obs.robot.q, dtype=np.float64)
         if self._gripper is None:
             self._gripper = float(obs.robot.gripper_opening < 0.5)
@@ -312,18 +334,40 @@ class TeleopController:
         k = self.config.noise_level
         horizon = self.config.horizon if k > 0 else 1
         retargeted = chunk_toward(q, q_goal, gripper, horizon, self._max_step, self.config.rate_hz)
-        refined = retargeted
         if k > 0:
-            refined = refine(self.policy, np.stack(self._history), self.prompt, retargeted, k, self._generator)
-        action = refined[0].copy()
+            chunk, waited = self._assisted(retargeted, inp.time, now, deadline)
+            offset = self._ticks - chunk.tick
+            retargeted, refined, input_time = chunk.retargeted[offset:], chunk.refined[offset:], chunk.input_time
+            action = refined[0].copy()
+        else:
+            chunk, waited, offset = None, 0.0, None
+            action, refined, input_time = retargeted[0].copy(), retargeted, inp.time
         vmax = self._max_step * self.config.rate_hz
         action[:7] = np.clip(action[:7], -vmax, vmax)
         action[7] = float(action[7] >= GRIPPER_CLOSE_AT)
         self._set("engaged", "following the target" + (f" (DemoDiffusion assist, k = {k:g})" if k > 0 else ""))
-        return TeleopCommand(action, self._state, self._message, inp.time, q_goal, retargeted, refined,
-                             time.perf_counter() - start)
+        return TeleopCommand(action, self._state, self._message, input_time, q_goal, retargeted, refined,
+                             time.perf_counter() - start, waited, chunk, offset)
 
     # ------------------------------------------------------------- helpers
+
+    def _assisted(self, retargeted: np.ndarray, input_time: float, now: float,
+                  deadline: float | None) -> tuple[RefinedChunk, float]:
+        """The refined chunk this tick's action comes from, and the seconds waited for it."""
+        start = time.perf_counter()
+        planner = self._planner
+        planner.submit(self._ticks, np.stack(self._history), retargeted, input_time)  # skipped while one is in work
+        chunk = planner.usable(self._ticks)
+        if chunk is None or chunk.tick != self._ticks:
+            # this tick's chunk is in work: wait for it until the deadline, or for good when
+            # no refined chunk covers this tick yet (the first ticks of an engagement)
+            planner.wait(None if chunk is None or deadline is None else max(0.0, deadline - now))
+            chunk = planner.usable(self._ticks) or chunk
+            while chunk is None:  # the chunk in work was an older tick's: refine this one
+                planner.submit(self._ticks, np.stack(self._history), retargeted, input_time)
+                planner.wait()
+                chunk = planner.usable(self._ticks)
+        return chunk, time.perf_counter() - start
 
     def _set(self, state: TeleopState, message: str) -> None:
         self._state, self._message = state, message
@@ -331,6 +375,8 @@ class TeleopController:
     def _hold(self, start: float, state: TeleopState, message: str, inp: OperatorInput | None = None) -> TeleopCommand:
         self._set(state, message)
         self._q_goal = None  # every new engagement passes the start check again
+        if self._planner is not None:
+            self._planner.reset()  # and never sends a chunk refined before it
         if state != "refused":
             self._refused_ticks = 0
         action = np.zeros(8)

@@ -12,14 +12,24 @@ teleop controller (IK and actions happen there), stamped with the capture time.
 - `LiveHandTracker`: views -> filtered keypoints -> TCP pose and gripper closing;
 - `HandTeleop`: a `HandSource` + tracker feeding a controller, as the loop's
   `before_tick`; the clutch is the operator's (`clutch`), a lost hand lets the
-  dead-man stop act.
+  dead-man stop act. Pipelined (`budget_s`), the capture is estimated and tracked in
+  a worker thread: the tick waits for it at most `budget_s`, and a capture that takes
+  longer is pushed when it is ready and followed at the next tick, so slow estimation
+  lowers how often the hand is sampled, not the control rate.
+
+Each `TrackedHand` carries its stage times (`stages`, seconds): how long the capture
+waited before it was read, the read itself (capture and per-view estimation), the
+slowest view's estimator, triangulation, the causal filter, retargeting, and the time
+from capture to the input being handed to the controller.
 """
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import threading
-from dataclasses import dataclass
-from typing import Callable, Protocol, Sequence
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -28,10 +38,21 @@ from demodiffusion_core.capture.rig import CameraRig
 from demodiffusion_core.capture.triangulation import TriangulationConfig, triangulate
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.hand.estimators.base import FrameHandEstimator, HandDetection, check_frame
+from demodiffusion_core.hand.estimators.mediapipe import MediaPipeConfig
 from demodiffusion_core.hand.live_filter import LiveFilterConfig, LiveHandFilter
 from demodiffusion_core.retarget.gripper import INDEX_TIP, OTHER_TIPS, THUMB_TIP, WRIST, finger_points, gripper_frames
 from demodiffusion_core.teleop.controller import OperatorInput, TeleopController
+from demodiffusion_core.teleop.worker import BackgroundJob
 from demodiffusion_core.types import NUM_KEYPOINTS, RetargetParams
+
+#: MediaPipe as live teleop runs it: one hand (video mode then tracks it from frame to
+#: frame instead of also running the palm detector on every frame to look for a second
+#: one) and the lite landmark model (model_complexity 0: about 40 % less time per view
+#: than the full one; `bench teleop`'s `accuracy` measures both on the drawn hand).
+LIVE_MEDIAPIPE = MediaPipeConfig(max_num_hands=1, model_complexity=0)
+#: A pipelined tick waits for its capture at most this fraction of the control period
+#: (the rest is for the IK and sending; the assist falls back on its refined chunk).
+PIPELINE_BUDGET_FRACTION = 0.75
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,12 +64,15 @@ class LiveViews:
         points: (C, 21, 2) pixels, NaN where a view did not see a keypoint.
         confidence: (C, 21) in [0, 1], 0 where not seen.
         time: capture time, seconds on the teleop loop's clock.
+        estimate_s: (C,) wall seconds each view's estimator took (empty where the
+            keypoints came from elsewhere).
     """
 
     cameras: tuple[str, ...]
     points: np.ndarray
     confidence: np.ndarray
     time: float
+    estimate_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         C = len(self.cameras)
@@ -60,7 +84,8 @@ class LiveViews:
         object.__setattr__(self, "confidence", conf)
 
     @classmethod
-    def from_detections(cls, detections: dict[str, HandDetection | None], time: float) -> "LiveViews":
+    def from_detections(cls, detections: dict[str, HandDetection | None], time: float,
+                        estimate_s: tuple[float, ...] = ()) -> "LiveViews":
         names = tuple(detections)
         pts = np.full((len(names), NUM_KEYPOINTS, 2), np.nan)
         conf = np.zeros((len(names), NUM_KEYPOINTS))
@@ -68,7 +93,7 @@ class LiveViews:
             d = detections[name]
             if d is not None:
                 pts[c], conf[c] = d.points_px, d.confidence
-        return cls(names, pts, conf, time)
+        return cls(names, pts, conf, time, tuple(estimate_s))
 
 
 class HandSource(Protocol):
@@ -112,9 +137,17 @@ class ImageViews:
             raise ValidationError(f"frames: missing cameras {missing}" if missing else "ImageViews used outside `with`")
         checked = {c: check_frame(frames[c], c) for c in self.cameras}
         if self._pool is None:
-            return LiveViews.from_detections({c: self._detect[c](checked[c]) for c in self.cameras}, time)
-        futures = {c: self._pool.submit(self._detect[c], checked[c]) for c in self.cameras}
-        return LiveViews.from_detections({c: futures[c].result() for c in self.cameras}, time)
+            done = {c: self._timed(c, checked[c]) for c in self.cameras}
+        else:
+            futures = {c: self._pool.submit(self._timed, c, checked[c]) for c in self.cameras}
+            done = {c: futures[c].result() for c in self.cameras}
+        return LiveViews.from_detections({c: d for c, (d, _) in done.items()}, time,
+                                         tuple(s for _, s in done.values()))
+
+    def _timed(self, camera: str, frame: np.ndarray) -> tuple[HandDetection | None, float]:
+        start = time.perf_counter()
+        detection = self._detect[camera](frame)
+        return detection, time.perf_counter() - start
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,6 +163,9 @@ class TrackedHand:
         gripper_closing: command in [0, 1] (1 closed: below the close threshold).
         triangulated: (21,) bool, keypoints the views agreed on this frame.
         rejected: (21,) bool, glitches the live filter rejected.
+        stages: wall seconds per stage (the module docstring): "triangulate",
+            "filter", "retarget" from the tracker; "wait", "read", "estimate" and
+            "capture_to_input" added by `HandTeleop`.
     """
 
     time: float
@@ -139,6 +175,7 @@ class TrackedHand:
     gripper_closing: float | None
     triangulated: np.ndarray
     rejected: np.ndarray
+    stages: Mapping[str, float] = field(default_factory=dict)
 
 
 def retarget_frame(keypoints: np.ndarray, valid: np.ndarray, params: RetargetParams) -> tuple[np.ndarray, float] | None:
@@ -179,32 +216,57 @@ class LiveHandTracker:
         self.triangulation = triangulation or TriangulationConfig()
 
     def update(self, views: LiveViews) -> TrackedHand:
+        t0 = time.perf_counter()
         kp2d = Keypoints2D(views.cameras, views.points[:, None], views.confidence[:, None])
         tri = triangulate(self.rig, kp2d, self.triangulation)
+        t1 = time.perf_counter()
         filtered = self.filter.update(tri.points[0], views.time)
+        t2 = time.perf_counter()
         # A target needs a wrist measured in this capture: held keypoints bridge a dropped
         # finger tip, but never make a lost hand look like fresh input to the dead-man stop.
         measured = filtered.valid[WRIST] and not filtered.held[WRIST]
         frame = retarget_frame(filtered.keypoints, filtered.valid, self.params) if measured else None
+        stages = {"triangulate": t1 - t0, "filter": t2 - t1, "retarget": time.perf_counter() - t2}
         if frame is None:
-            return TrackedHand(views.time, filtered.keypoints, None, None, None, tri.valid[0], filtered.rejected)
+            return TrackedHand(views.time, filtered.keypoints, None, None, None, tri.valid[0], filtered.rejected, stages)
         pose, opening = frame
         closing = 1.0 if opening < self.params.close_threshold else 1.0 - opening
-        return TrackedHand(views.time, filtered.keypoints, pose, opening, closing, tri.valid[0], filtered.rejected)
+        return TrackedHand(views.time, filtered.keypoints, pose, opening, closing, tri.valid[0], filtered.rejected,
+                           stages)
 
 
 class HandTeleop:
     """A live hand driving a teleop controller: call `tick(now)` before each control
-    tick (the loop's `before_tick`). Thread-safe clutch."""
+    tick (the loop's `before_tick`). Thread-safe clutch.
 
-    def __init__(self, source: HandSource, tracker: LiveHandTracker, controller: TeleopController) -> None:
+    Args:
+        source: the live captures.
+        tracker: views -> tracked hand.
+        controller: where the targets go.
+        budget_s: None: each tick reads, tracks and pushes in the caller's thread.
+            Else pipelined (the module docstring): a tick starts the next capture in a
+            worker thread (unless the previous one is still being estimated) and waits
+            for it at most this many seconds.
+        clock: the loop's clock (seconds), for the stage times.
+        on_tracked: called with every tracked frame (in the thread that tracked it).
+    """
+
+    def __init__(self, source: HandSource, tracker: LiveHandTracker, controller: TeleopController, *,
+                 budget_s: float | None = None, clock: Callable[[], float] = time.monotonic,
+                 on_tracked: Callable[[TrackedHand], None] | None = None) -> None:
+        if budget_s is not None and not budget_s >= 0:
+            raise ValidationError(f"budget_s: {budget_s}, expected seconds >= 0 (or None: not pipelined)")
         self.source = source
         self.tracker = tracker
         self.controller = controller
+        self.budget_s = budget_s
+        self.clock = clock
+        self.on_tracked = on_tracked
         self.last: TrackedHand | None = None
         self.frames = 0
         self.tracked = 0
         self._clutch = threading.Event()
+        self._job = BackgroundJob("teleop-hand") if budget_s is not None else None
 
     @property
     def clutch(self) -> bool:
@@ -219,12 +281,35 @@ class HandTeleop:
             self.controller.release()
 
     def tick(self, now: float) -> None:
+        """Before the control tick at `now`: read, track and push the newest capture
+        (pipelined: start that in the worker and wait for it at most `budget_s`)."""
+        if self._job is None:
+            self._process(now)
+            return
+        self._job.submit(lambda: self._process(now))  # skipped while the previous capture is in work
+        self._job.wait(max(0.0, now + self.budget_s - self.clock()))
+
+    def close(self) -> None:
+        """End the pipeline's worker (after the capture in work)."""
+        if self._job is not None:
+            self._job.close()
+
+    def _process(self, now: float) -> None:
+        start = self.clock()
+        t0 = time.perf_counter()
         views = self.source.read(now)
+        read_s = time.perf_counter() - t0
         if views is None:
             return
         self.frames += 1
         tracked = self.tracker.update(views)
+        stages = {"wait": max(0.0, start - views.time), "read": read_s,
+                  **({"estimate": max(views.estimate_s)} if views.estimate_s else {}), **tracked.stages,
+                  "capture_to_input": self.clock() - views.time}
+        tracked = dataclasses.replace(tracked, stages=stages)
         self.last = tracked
+        if self.on_tracked is not None:
+            self.on_tracked(tracked)
         if tracked.tcp_pose is None:  # no hand: no fresh input, the dead-man stop acts after 0.5 s
             return
         self.tracked += 1
