@@ -10,7 +10,7 @@ OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
 
-.PHONY: install studio demo test bench policy policy-tasktrained levers results clean verify-lerobot lock
+.PHONY: install studio demo test bench policy policy-tasktrained levers results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -81,7 +81,8 @@ levers: install
 	$(VENV)/bin/demodiffusion bench levers
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md (about 45 minutes on 2 cores, plus about 5 per robustness condition);
+# docs/protocol.md (about 45 minutes on 2 cores, plus about 5 per robustness condition, plus
+# about 45 for the ablation prior: its dataset, training and evaluation);
 # each results file records the commit it came from.
 results: install
 	$(VENV)/bin/demodiffusion bench fidelity --json > docs/results/fidelity-generalist.json
@@ -95,13 +96,25 @@ results: install
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --variant thumb-index --out docs/results/thumb-index
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
 		--plot docs/results/rollouts-close_laptop.png --json > docs/results/rollouts-close_laptop.json
+	$(MAKE) policy-tasktrained
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained.ckpt --json \
+		> docs/results/fidelity-tasktrained.json
+	$(VENV)/bin/demodiffusion eval --tasks all --checkpoint recordings/policy-tasktrained.ckpt --methods policy,demodiffusion \
+		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/ablation-tasktrained
+	$(PY) -m bench.compare_results docs/results/ablation-tasktrained docs/results/protocol \
+		> docs/results/ablation-tasktrained/paired.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
-# (tests/interop/test_lerobot_compat.py). Makes .venv-lerobot on first run: lerobot-dataset
-# 0.4.4 + PyPI's CUDA torch 2.10 / torchvision 0.25, about 6 GB and 10-20 minutes to
-# download, so it is not part of `make test` (README "Interop").
+# (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
+# CUDA torch 2.10 / torchvision 0.25 from tests/interop/lerobot-lock.txt, about 6 GB) is
+# made on first use under ~/.cache/demodiffusion/ and reused by every checkout; CI
+# (.ci/run) sets DEMODIFFUSION_LEROBOT=1, so `make test` there runs these tests too.
 verify-lerobot: install
 	DEMODIFFUSION_LEROBOT=1 $(PY) -m pytest tests/interop/test_lerobot_compat.py -v
+
+# Re-resolve tests/interop/lerobot-requirements.in into lerobot-lock.txt (README "Updating the lock").
+lock-lerobot: install
+	$(PY) -m tests.interop.lerobot_env lock
 
 # Regenerate the lock from the current .venv after changing a dependency and seeing CI pass
 # (README "Updating the lock"): pip freeze without the editable project, torch first.

@@ -1,0 +1,45 @@
+"""bench.compare_results: DemoDiffusion at each run's own k rule, paired by scene."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.compare_results import compare, outcomes
+
+FIELDS = ["task", "method", "noise_level", "seed_group", "eval_seed", "success", "steps", "seconds", "error"]
+
+
+def _run(folder: Path, rule: dict[str, float], rows: list[tuple[str, str, float, int, bool]]) -> Path:
+    folder.mkdir()
+    (folder / "results.json").write_text(json.dumps({"paper_rule": [{"task": t, "rule_k": k} for t, k in rule.items()]}))
+    with (folder / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, FIELDS)
+        w.writeheader()
+        for task, method, k, seed, ok in rows:
+            w.writerow({"task": task, "method": method, "noise_level": k, "seed_group": 0, "eval_seed": seed,
+                        "success": ok, "steps": 10, "seconds": 0.1, "error": ""})
+    return folder
+
+
+def test_rule_k_and_scene_pairing(tmp_path: Path) -> None:
+    # A: task "t" uses k = 0.4 by its rule (its 0.2 episodes must be ignored); rows out of seed order.
+    a = _run(tmp_path / "a", {"t": 0.4, "u": 0.2}, [
+        ("t", "demodiffusion", 0.4, 11, True), ("t", "demodiffusion", 0.4, 10, False),
+        ("t", "demodiffusion", 0.2, 10, True), ("t", "demodiffusion", 0.2, 11, True),
+        ("u", "demodiffusion", 0.2, 20, True), ("u", "demodiffusion", 0.2, 21, True)])
+    b = _run(tmp_path / "b", {"t": 0.2, "u": 0.2}, [
+        ("t", "kinematic", 0.0, 10, False), ("t", "kinematic", 0.0, 11, True),
+        ("u", "kinematic", 0.0, 20, False), ("u", "kinematic", 0.0, 21, False),
+        ("t", "demodiffusion", 0.2, 10, True), ("t", "demodiffusion", 0.2, 11, True),
+        ("u", "demodiffusion", 0.2, 20, True), ("u", "demodiffusion", 0.2, 21, False)])
+    assert outcomes(a, "demodiffusion", rule=True) == {"t": [False, True], "u": [True, True]}
+    r = compare(a, b)
+    assert r["a_demodiffusion_rule"] == pytest.approx(0.75)
+    # t: identical outcomes per scene (0); u: 1.0 - 0.0 -> average difference 0.5, and every
+    # paired resample of t is 0, so the interval is that of u's half: exactly 0.5.
+    assert r["minus_b_kinematic"]["difference"] == pytest.approx(0.5)
+    assert r["minus_b_kinematic"]["ci95"] == pytest.approx([0.5, 0.5])
+    assert r["minus_b_demodiffusion_rule"]["difference"] == pytest.approx(0.75 - 0.75)
