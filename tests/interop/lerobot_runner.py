@@ -1,12 +1,13 @@
-"""LeRobot's own dataset code on our files; executed inside `.venv-lerobot`.
+"""LeRobot's own dataset code on our files; executed inside LeRobot's environment.
 
 LeRobot cannot live in the project's .venv (DESIGN.md section 7), so
-`tests/interop/test_lerobot_compat.py` runs this file with that environment's Python:
+`tests/interop/test_lerobot_compat.py` runs this file with the Python of the environment
+`lerobot_env.py` makes (`python -m tests.interop.lerobot_env` prints its path):
 
-    .venv-lerobot/bin/python tests/interop/lerobot_runner.py read DATASET OUT.npz
+    $LEROBOT_ENV/bin/python tests/interop/lerobot_runner.py read DATASET OUT.npz
         LeRobotDataset(root=DATASET, video_backend="pyav"): every frame's features, its
         task string, and the decoded camera frames, saved for comparison.
-    .venv-lerobot/bin/python tests/interop/lerobot_runner.py write DATASET SPEC.npz
+    $LEROBOT_ENV/bin/python tests/interop/lerobot_runner.py write DATASET SPEC.npz
         LeRobotDataset.create + add_frame + save_episode + finalize: the episodes of
         SPEC.npz written by LeRobot's writer (our importer then reads them).
 

@@ -1,18 +1,19 @@
 """LeRobot's own code against our LeRobotDataset v3.0 files, in a venv of its own.
 
 LeRobot cannot be a dependency (DESIGN.md section 7: lerobot needs another torch;
-lerobot-dataset pins OpenCV < 4.13). Its environment, `.venv-lerobot` (git-ignored), is
-made on first use from `LEROBOT_REQUIREMENTS` when DEMODIFFUSION_LEROBOT=1 (what
-`make verify-lerobot` sets); without it and without the venv these tests skip. The
-venv holds CUDA builds of torch and torchvision from PyPI (lerobot-dataset imports
-torchvision, whose PyPI wheels need libtorch_cuda; its pyav video backend needs
-torchvision's VideoReader, removed after 0.25), about 6 GB: too heavy for the default CI
-run (see README "Interop").
+lerobot-dataset pins OpenCV < 4.13), so its reader and writer run in the environment of
+`lerobot_env.py`: lerobot-dataset 0.4.4 with PyPI's torch 2.10 / torchvision 0.25 from
+`lerobot-lock.txt`, kept under ~/.cache/demodiffusion/ per lock and reused across checkouts.
+CI (.ci/run) sets DEMODIFFUSION_LEROBOT=1: the environment is made on first use (minutes)
+and a failure to make it fails these tests. Without the variable they run when the
+environment already exists and skip otherwise (no surprise 4 GB download);
+DEMODIFFUSION_LEROBOT=0 skips them.
 
 1. LeRobotDataset reads our export (with videos, video_backend="pyav") and sees the
    same frames, actions, tasks and images.
 2. LeRobotDataset.create/add_frame/save_episode/finalize writes episodes; our importer
    reads them back as the same arrays.
+3. LeRobotDataset reads the export of stored rollouts (the studio's rollouts folder).
 """
 from __future__ import annotations
 
@@ -27,29 +28,26 @@ import pytest
 
 from demodiffusion_core.interop.lerobot import FEATURES, read_episodes, write_dataset
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-LEROBOT_ENV = Path(os.environ.get("DEMODIFFUSION_LEROBOT_VENV", REPO_ROOT / ".venv-lerobot"))
 RUNNER = Path(__file__).with_name("lerobot_runner.py")
-LEROBOT_REQUIREMENTS = ("lerobot-dataset==0.4.4", "torch==2.10.0", "torchvision==0.25.0")
 
 
-def lerobot_python() -> Path:
-    """The Python of `.venv-lerobot`, created (venv + pip install) when allowed and missing."""
-    python = LEROBOT_ENV / "bin" / "python"
-    if python.is_file():
-        return python
-    if os.environ.get("DEMODIFFUSION_LEROBOT") != "1":
-        pytest.skip(f"LeRobot's venv {LEROBOT_ENV} is absent; `make verify-lerobot` makes it and runs these tests")
-    env = dict(os.environ, PIP_FIND_LINKS="")  # the project's CPU torch wheel does not fit PyPI's torchvision
-    for cmd in ([sys.executable, "-m", "venv", str(LEROBOT_ENV)],
-                [str(python), "-m", "pip", "install", "-q", *LEROBOT_REQUIREMENTS]):
-        subprocess.run(cmd, check=True, env=env)
-    return python
+@pytest.fixture(scope="module")
+def lerobot_python(request: pytest.FixtureRequest) -> Path:
+    """The Python of LeRobot's environment (made here on first use when CI asks for it)."""
+    from tests.interop import lerobot_env
+
+    mode = os.environ.get("DEMODIFFUSION_LEROBOT", "")
+    venv = lerobot_env.venv_dir()
+    if mode == "0" or (mode != "1" and not lerobot_env.is_complete(venv)):
+        pytest.skip(f"LeRobot's environment {venv} is not made; DEMODIFFUSION_LEROBOT=1 (CI, `make verify-lerobot`) "
+                    "makes it and runs these tests")
+    capture = request.config.pluginmanager.getplugin("capturemanager")
+    with capture.global_and_fixture_disabled():  # pip's minutes of output go to the terminal, not into a capture
+        return lerobot_env.ensure(log=lambda m: print(f"\n{m}", file=sys.stderr, flush=True))
 
 
-def _run(*args: str) -> None:
-    python = lerobot_python()
-    proc = subprocess.run([str(python), str(RUNNER), *args], capture_output=True, text=True, timeout=900,
+def _run(python: Path, *args: str) -> None:
+    proc = subprocess.run([str(python), str(RUNNER), *args], check=False, capture_output=True, text=True, timeout=900,
                           env=dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1"))
     assert proc.returncode == 0, proc.stderr[-3000:]
 
@@ -62,10 +60,10 @@ def _episodes():
             ((14, "close the laptop"), (9, "wipe the table"), (11, "close the laptop"))]
 
 
-def test_lerobot_reads_our_export(tmp_path: Path) -> None:
+def test_lerobot_reads_our_export(tmp_path: Path, lerobot_python: Path) -> None:
     eps = _episodes()
     write_dataset(eps, tmp_path / "lr", videos=True)
-    _run("read", str(tmp_path / "lr"), str(tmp_path / "seen.npz"))
+    _run(lerobot_python, "read", str(tmp_path / "lr"), str(tmp_path / "seen.npz"))
     seen = np.load(tmp_path / "seen.npz")
     meta = json.loads(str(seen["meta"]))
     assert (meta["fps"], meta["robot_type"], meta["total_episodes"], meta["num_frames"]) == (15, "panda", 3, 34)
@@ -84,7 +82,7 @@ def test_lerobot_reads_our_export(tmp_path: Path) -> None:
         assert np.abs(got - frames).mean() < 6  # lossy AV1, the same frames in the same order
 
 
-def test_our_importer_reads_what_lerobot_wrote(tmp_path: Path) -> None:
+def test_our_importer_reads_what_lerobot_wrote(tmp_path: Path, lerobot_python: Path) -> None:
     eps = _episodes()
     spec = {"fps": np.int64(15), "robot_type": np.str_("panda"), "lengths": np.array([e.num_frames for e in eps]),
             "prompts": np.array([e.prompt for e in eps]),
@@ -95,7 +93,7 @@ def test_our_importer_reads_what_lerobot_wrote(tmp_path: Path) -> None:
         for k, v in frame_values(e).items():
             spec[f"{k}/{i}"] = v
     np.savez(tmp_path / "spec.npz", **spec)
-    _run("write", str(tmp_path / "made"), str(tmp_path / "spec.npz"))
+    _run(lerobot_python, "write", str(tmp_path / "made"), str(tmp_path / "spec.npz"))
     back = list(read_episodes(tmp_path / "made"))
     assert [b.prompt for b in back] == [e.prompt for e in eps]
     for a, b in zip(eps, back):
