@@ -52,6 +52,7 @@ from server.schemas import (
 )
 from server.schemas import RobotReleaseRequest, RobotStatus, RobotStopRequest, RobotStopResult
 from server.service import StudioService
+from server.scenes_api import add_scene_routes
 from server.teleop_api import add_teleop_routes
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
@@ -151,6 +152,7 @@ def create_app(service: StudioService, *, token: str | None, cors_origins: Seque
     _install_error_handlers(app)
     _add_routes(app, service)
     add_teleop_routes(app, service, _ERRORS)
+    add_scene_routes(app, service, _ERRORS)
     app.add_middleware(BodyLimitMiddleware, max_bytes=service.config.max_upload_bytes + FORM_OVERHEAD_BYTES)
     if token:
         app.add_middleware(TokenMiddleware, token=token)

@@ -7,6 +7,7 @@ strings.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -83,6 +84,25 @@ class JobInfo(_Model):
     updated_at: str
 
 
+class ObjectPlacement(_Model):
+    """Where one of the task's objects stands in a demo's scene (`DemoEdits.scene`).
+
+    xyz: (3,) metres, robot base frame: the object's reference point (the task's
+        `Placement.pos`, e.g. the laptop's base footprint centre on the table, z = 0).
+    yaw_deg: its turn about z, degrees (0: the task's nominal orientation).
+    """
+
+    xyz: tuple[float, float, float] = Field(description="(3,) metres, robot base frame: the object's reference point")
+    yaw_deg: float = Field(0.0, ge=-360.0, le=360.0, allow_inf_nan=False, description="turn about z, degrees")
+
+    @field_validator("xyz")
+    @classmethod
+    def _finite(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"xyz: {v}, expected 3 finite numbers (metres)")
+        return v
+
+
 class DemoEdits(_Model):
     """Non-destructive edits, applied to the stored input every time the demo is used.
 
@@ -91,6 +111,11 @@ class DemoEdits(_Model):
         that lets the scene settle or aligns the demo to a slower start).
     nudge: (3,) metres added to every keypoint (moves the demo onto the scene).
     smoothing, close_threshold, variant: the retargeting parameters of the same names.
+    scene: object name -> its placement in the demo's scene (`server.scenes`): the
+        preview, the rollouts and the studio's scene build the task's scene with these
+        objects placed so instead of the demo's own layout (the task's nominal one for
+        an imported demo). Empty: the demo's own layout. Names must be the task's
+        objects, positions within the robot's workspace (checked when edited).
     """
 
     trim_start: int = Field(0, ge=0, le=100_000)
@@ -100,6 +125,7 @@ class DemoEdits(_Model):
     smoothing: Literal["none", "ema", "zero-phase"] = "zero-phase"
     close_threshold: float = Field(0.8, ge=0.0, le=1.0)
     variant: Literal["all-fingers", "thumb-index"] = "all-fingers"
+    scene: dict[str, ObjectPlacement] = Field(default_factory=dict, max_length=32)
 
     @field_validator("nudge")
     @classmethod
@@ -117,6 +143,8 @@ class DemoEditsPatch(_Model):
     smoothing: Literal["none", "ema", "zero-phase"] | None = None
     close_threshold: float | None = Field(None, ge=0.0, le=1.0)
     variant: Literal["all-fingers", "thumb-index"] | None = None
+    scene: dict[str, ObjectPlacement] | None = Field(None, max_length=32, description=(
+        "replaces the whole scene placement; {} goes back to the demo's own layout"))
 
     @field_validator("nudge")
     @classmethod

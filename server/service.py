@@ -40,6 +40,7 @@ from server.jobs import JobContext, JobRunner
 from server.prefetch import PreviewPrefetcher
 from server.recovery import recover_rollout
 from server.robots import RobotRegistry, RobotSpec, check_rollout, session_environment
+from server.scenes import SceneSuggestion, check_scene, placed_layout, suggest_scene
 from server.schemas import (
     DEFAULT_NOISE_LEVEL,
     DemoData,
@@ -111,6 +112,12 @@ class _Derived:
     edits: DemoEdits
     hand: HandTrajectory
     robot_demo: RobotDemo
+
+    @property
+    def layout(self) -> dict:
+        """The scene every use of this version builds: the demo's layout with the
+        objects of `edits.scene` placed there (`server.scenes`)."""
+        return placed_layout(self.meta["layout"], self.edits.scene)
 
 
 class _LRU:
@@ -486,6 +493,12 @@ class StudioService:
             self.storage.put("demos", demo_id, info.model_dump())
             return info
 
+    def fit_scene(self, demo_id: str) -> SceneSuggestion:
+        """The placement of the demo's task objects fitted to its (edited) hand path
+        (`server.scenes.suggest_scene`); PATCH it as `edits.scene` to use it."""
+        d = self._derive(demo_id, self.get_demo(demo_id).edits)
+        return suggest_scene(demo_id, d.meta["task"], d.hand, self._retarget_params(d.meta, d.edits), d.meta["layout"])
+
     def delete_demo(self, demo_id: str) -> None:
         """Remove the demo's folder and index row; its rollouts and their logs stay."""
         with self._write_lock:
@@ -505,7 +518,7 @@ class StudioService:
             from demodiffusion_core.capture.rig import load_rig
 
             rig = load_rig(rig_file)
-        return DemoData(info=info, hand=d.hand, robot_demo=d.robot_demo, task=d.meta["task"], layout=d.meta["layout"],
+        return DemoData(info=info, hand=d.hand, robot_demo=d.robot_demo, task=d.meta["task"], layout=d.layout,
                         rig=rig)
 
     def preview(self, demo_id: str, method: str = "demodiffusion", noise_level: float = DEFAULT_NOISE_LEVEL,
@@ -678,6 +691,7 @@ class StudioService:
         if not folder.is_dir():
             raise NotFoundError(f"demo {demo_id!r} does not exist")
         meta = read_json(folder / "demo.json")
+        check_scene(meta["task"], edits.scene)
         path = folder / meta["input"]
         raw = path.read_bytes()
         hand = load_npz(raw, label=path.name)[0] if meta["input"].endswith(".npz") else \
@@ -714,7 +728,7 @@ class StudioService:
         from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
         from demodiffusion_core.sim.tasks import make_task
 
-        env = TaskEnv(make_task(d.meta["task"]), layout_from_dict(d.meta["layout"]))
+        env = TaskEnv(make_task(d.meta["task"]), layout_from_dict(d.layout))
         try:
             obs = env.reset(d.robot_demo.ik.joints.q[0])
             return np.array(obs.object_state), obs.prompt
@@ -738,7 +752,10 @@ class StudioService:
         if name not in names:
             ctx.progress(0.0, f"importing the release demo {filename}")
             data = (resources.files("demodiffusion_core") / "data" / filename).read_bytes()
-            created.append(self.import_demo(data, filename, task, name=name).id)
+            demo_id = self.import_demo(data, filename, task, name=name).id
+            # its scene fitted to the hand's path (server.scenes), so that executing it is a fair test
+            self.edit_demo(demo_id, DemoEditsPatch(scene=self.fit_scene(demo_id).placement))
+            created.append(demo_id)
         for i, task_name in enumerate(TASK_CLASSES, start=1):
             ctx.check_cancelled()
             if f"{task_name} (synthetic human, seed 0)" in names:
@@ -794,7 +811,7 @@ class StudioService:
         lease = self.robots.lease(request.robot, f"rollout {rollout_id}")
         real = self.robots.spec(request.robot).real
         try:
-            env, owned = session_environment(lease, d.meta["task"], d.meta["layout"], d.robot_demo.ik.joints.q[0])
+            env, owned = session_environment(lease, d.meta["task"], d.layout, d.robot_demo.ik.joints.q[0])
         except BaseException:
             lease.release()
             raise
