@@ -10,7 +10,8 @@ the frames it follows; fps = control periods completed per second of wall time.
 Each period's path is timed stage by stage (`stages_ms`, medians over the commands
 that followed a new hand input): `wait` (capture to the start of its read), `read`
 (capture and per-view estimation, views in parallel threads), `estimate` (the slowest
-view's MediaPipe), `triangulate`, `filter` (the causal filter), `retarget`,
+view's MediaPipe), `estimate_sum` (all views' MediaPipe: what a sequential read would
+take), `triangulate`, `filter` (the causal filter), `retarget`,
 `capture_to_input` (capture to the target handed to the controller),
 `input_to_command` (from there to the command sent: waiting for the tick, the IK,
 the assist), `plan` (the controller's tick: IK + chunk + waiting for the assist),
@@ -27,7 +28,8 @@ replaced in the same conditions:
   A drawing is no real hand, so its triangulated 3D pose is not a reachable target and
   the controller refuses it; every period still sends its (zero) command, and the
   latency covers the whole path;
-- `mediapipe_2views_full`: the same with the full landmark model (model_complexity 1);
+- `mediapipe_2views_sequential`: the same with the two views estimated one after the other;
+- `mediapipe_2views_full`: the same (parallel) with the full landmark model (model_complexity 1);
 - `mediapipe_2views_previous`: the path before: full model, estimation inside the tick;
 - `synthetic_2views`, `synthetic_4views`: the simulated capture rig (two or all four
   cameras) watching the synthetic operator through the synthetic estimator, clutch
@@ -56,7 +58,7 @@ WIDTH, HEIGHT = 640, 480
 #: The drawn-hand stereo pair: focal length (px), baseline (m), disparity (px), height (m).
 F_PX, BASELINE_M, DISPARITY_PX, CAMERA_Z = 600.0, 0.15, 160.0, 1.0
 #: Stages reported, in path order.
-STAGES = ("wait", "read", "estimate", "triangulate", "filter", "retarget", "capture_to_input", "input_to_command",
+STAGES = ("wait", "read", "estimate", "estimate_sum", "triangulate", "filter", "retarget", "capture_to_input", "input_to_command",
           "plan", "assist_wait", "refine", "send")
 
 
@@ -222,13 +224,16 @@ def run(repeats: int = 1, seconds: float = SECONDS) -> dict:
                  "load_average_1min_before": os.getloadavg()[0], "configs": {}}
     rig2 = stereo_rig_above_table()
     full = dataclasses.replace(LIVE_MEDIAPIPE, model_complexity=1)
-    for name, config, pipelined in (("mediapipe_2views", LIVE_MEDIAPIPE, True), ("mediapipe_2views_full", full, True),
-                                    ("mediapipe_2views_previous", full, False)):
-        with ImageViews(MediaPipeEstimator(config), rig2.names) as views:
+    for name, config, pipelined, parallel in (("mediapipe_2views", LIVE_MEDIAPIPE, True, True),
+                                              ("mediapipe_2views_sequential", LIVE_MEDIAPIPE, True, False),
+                                              ("mediapipe_2views_full", full, True, True),
+                                              ("mediapipe_2views_previous", full, False, True)):
+        with ImageViews(MediaPipeEstimator(config), rig2.names, parallel=parallel) as views:
             source = DrawnHandCameras(views)
             source.read(0.0)  # build the graphs before timing
             out["configs"][name] = _run_loop(lambda: source, lambda: LiveHandTracker(rig2), seconds,
-                                             pipelined=pipelined) | {"views": 2, "model_complexity": config.model_complexity}
+                                             pipelined=pipelined) | {"views": 2, "model_complexity": config.model_complexity,
+                                                                        "parallel_views": parallel}
     operator = SyntheticOperator.for_task("close_laptop", seed=0)
     rig4 = SimulatedHandCameras(operator).rig
     for views in (2, 4):

@@ -128,6 +128,10 @@ class StudioScene:
         self.drawn_executed = False
         self.redraws = 0
         self.task_primitives = 0
+        #: hand teleop: the live hand's (keypoints, bones) nodes while a session draws it ...
+        self._teleop_hand: tuple = ()
+        #: ... and the (N, 3) keypoints drawn now (None: not drawn).
+        self.teleop_hand_shown: np.ndarray | None = None
         self.shown_rig: CameraRig | None = None
         self._scene.set_up_direction("+z")
         self._scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5,
@@ -374,6 +378,24 @@ class StudioScene:
             self.robot.update_cfg(np.append(np.asarray(q, dtype=np.float64), finger_m))
             self._tcp.position = tuple(np.asarray(executed_tcp)[-1])
             self._draw_refined(executed_tcp, executed_closing, executed=True)
+
+    def show_teleop_hand(self, keypoints: np.ndarray | None) -> None:
+        """Hand teleop: the live triangulated hand skeleton, keypoints (21, 3) in metres
+        (NaN where not valid: not drawn); None removes it (the session ended)."""
+        with self._lock, self._server.atomic():
+            if keypoints is None:
+                for node in self._teleop_hand:
+                    node.remove()
+                self._teleop_hand, self.teleop_hand_shown = (), None
+                return
+            if not self._teleop_hand:
+                self._teleop_hand = (self._points_node("/teleop/hand/keypoints", HAND_RGB, 0.012),
+                                     self._segments_node("/teleop/hand/bones", HAND_RGB, 0.005))
+            kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 3)
+            points, bones = self._teleop_hand
+            self._set_points(points, kp)
+            self._set_segments(bones, np.array([[kp[a], kp[b]] for a, b in HAND_BONES]))
+            self.teleop_hand_shown = kp[np.isfinite(kp).all(axis=1)]
 
     def _draw_hand(self, keypoints: np.ndarray | None) -> None:
         if keypoints is None or not np.isfinite(keypoints).any():

@@ -355,18 +355,20 @@ class TeleopController:
                   deadline: float | None) -> tuple[RefinedChunk, float]:
         """The refined chunk this tick's action comes from, and the seconds waited for it."""
         start = time.perf_counter()
-        planner = self._planner
-        planner.submit(self._ticks, np.stack(self._history), retargeted, input_time)  # skipped while one is in work
-        chunk = planner.usable(self._ticks)
-        if chunk is None or chunk.tick != self._ticks:
-            # this tick's chunk is in work: wait for it until the deadline, or for good when
-            # no refined chunk covers this tick yet (the first ticks of an engagement)
-            planner.wait(None if chunk is None or deadline is None else max(0.0, deadline - now))
-            chunk = planner.usable(self._ticks) or chunk
-            while chunk is None:  # the chunk in work was an older tick's: refine this one
-                planner.submit(self._ticks, np.stack(self._history), retargeted, input_time)
+        planner, tick, history = self._planner, self._ticks, np.stack(self._history)
+        submitted = planner.submit(tick, history, retargeted, input_time)  # skipped while one is in work
+        chunk = planner.usable(tick)
+        if chunk is None or deadline is None:
+            # no deadline, or no refined chunk covers this tick yet (an engagement's first
+            # tick): wait for this tick's own chunk
+            while not submitted:  # the worker was finishing an older tick's chunk
                 planner.wait()
-                chunk = planner.usable(self._ticks)
+                submitted = planner.submit(tick, history, retargeted, input_time)
+            planner.wait()
+            chunk = planner.usable(tick)
+        elif chunk.tick != tick:  # this tick's chunk may still make the deadline
+            planner.wait(max(0.0, deadline - now))
+            chunk = planner.usable(tick) or chunk
         return chunk, time.perf_counter() - start
 
     def _set(self, state: TeleopState, message: str) -> None:

@@ -19,7 +19,7 @@ teleop controller (IK and actions happen there), stamped with the capture time.
 
 Each `TrackedHand` carries its stage times (`stages`, seconds): how long the capture
 waited before it was read, the read itself (capture and per-view estimation), the
-slowest view's estimator, triangulation, the causal filter, retargeting, and the time
+slowest view's estimator and all views' together (what running them in parallel saves), triangulation, the causal filter, retargeting, and the time
 from capture to the input being handed to the controller.
 """
 from __future__ import annotations
@@ -164,8 +164,8 @@ class TrackedHand:
         triangulated: (21,) bool, keypoints the views agreed on this frame.
         rejected: (21,) bool, glitches the live filter rejected.
         stages: wall seconds per stage (the module docstring): "triangulate",
-            "filter", "retarget" from the tracker; "wait", "read", "estimate" and
-            "capture_to_input" added by `HandTeleop`.
+            "filter", "retarget" from the tracker; "wait", "read", "estimate",
+            "estimate_sum" and "capture_to_input" added by `HandTeleop`.
     """
 
     time: float
@@ -304,7 +304,7 @@ class HandTeleop:
         self.frames += 1
         tracked = self.tracker.update(views)
         stages = {"wait": max(0.0, start - views.time), "read": read_s,
-                  **({"estimate": max(views.estimate_s)} if views.estimate_s else {}), **tracked.stages,
+                  **({"estimate": max(views.estimate_s), "estimate_sum": sum(views.estimate_s)} if views.estimate_s else {}), **tracked.stages,
                   "capture_to_input": self.clock() - views.time}
         tracked = dataclasses.replace(tracked, stages=stages)
         self.last = tracked

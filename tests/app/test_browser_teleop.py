@@ -8,10 +8,14 @@
    **E-STOP**: the safety layer sends zero velocity at the loop's next step and the
    loop takes no further step (the e-stop acts within one control period); the session
    ends "estopped" with its episode kept.
-Hand teleop with the synthetic operator is tested without a browser, in
-tests/teleop/test_hand.py (the TCP against the operator's retargeted wrist) and over
-REST in tests/server/test_teleop_api.py: a third page session here doubled the time of
-this module on a loaded 2-core machine.
+3. Hand mode: start a hand session from the panel (the simulated capture rig watching
+   the synthetic operator, the live path pipelined as the studio runs it), tick the
+   page's *Clutch*: the simulated TCP tracks the operator's retargeted wrist (computed
+   independently from the operator's true keypoints at each command's send time) within
+   `HAND_TRACKING_MEDIAN_M` / `HAND_TRACKING_P95_M`, the operator closes the laptop
+   through the robot, and the live hand skeleton is drawn in the scene (on the true
+   hand, redrawn as new captures come) and removed when the session stops.
+The deterministic version of 3 (a fake clock, no browser) is tests/teleop/test_hand.py.
 Screenshots go to tests/artifacts/browser/.
 """
 from __future__ import annotations
@@ -29,6 +33,13 @@ pytestmark = pytest.mark.slow
 
 #: Measured: 1.1 mm between the dragged gizmo (moved 119 mm) and the TCP once it caught up.
 TRACKING_TOLERANCE_M = 0.005
+#: Hand mode in real time with the page open: the TCP against the operator's retargeted
+#: wrist at each command's send time. Measured (load average 6): median 5.1 mm, p95
+#: 14.8 mm, max 31.6 mm over the 14 s task (213 of 216 steps engaged, the rest ramping).
+HAND_TRACKING_MEDIAN_M = 0.015
+HAND_TRACKING_P95_M = 0.035
+#: The drawn skeleton against the operator's true keypoints at its capture time.
+HAND_DRAWN_MEDIAN_M = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -205,3 +216,65 @@ def test_estop_in_the_page_stops_the_moving_robot_within_one_period(teleop_studi
     assert "estop" in report.limited and not report.sent[:7].any()
     assert service.episodes.get(info.episode_id).steps >= at_press["steps"] - 1  # the recording is kept
     service.robots.release_estop("sim")
+
+
+def test_hand_mode_the_tcp_tracks_the_operators_wrist_and_the_hand_is_drawn(teleop_studio):
+    from demodiffusion_core.teleop.hand import retarget_frame
+
+    driver, viewer, service = teleop_studio
+    service.robots.release_estop("sim")  # a test before may have left it latched
+    sid = _start_session(driver, viewer, service, mode="hand")
+    session = service.teleop._sessions[sid]
+    cams = session.hand.source  # the simulated capture rig watching the synthetic operator
+    operator, params, model = cams.operator, cams.operator.retarget_params(), PandaModel()
+    scene = viewer.scene
+    wait_for(lambda: scene.teleop_hand_shown is not None and len(scene.teleop_hand_shown) >= 15, 60,
+             "the live hand skeleton in the scene")
+    assert service.teleop.get(sid).state == "idle"  # the hand is seen, but without the clutch nothing moves
+    steps: list = []
+    on_step = session.loop.on_step
+    session.loop.on_step = lambda step: (session.hand.clutch and steps.append(step), on_step(step))  # clutch held
+    draws: list[tuple[float, np.ndarray]] = []
+    show = scene.show_teleop_hand
+
+    def recording_show(keypoints):  # noqa: ANN001, ANN202 - what the panel draws, with its capture time
+        if keypoints is not None:
+            draws.append((viewer.teleop._hand_time, np.asarray(keypoints)))
+        return show(keypoints)
+
+    scene.show_teleop_hand = recording_show
+    try:
+        click(driver, viewer.teleop.clutch)
+        wait_for(lambda: viewer.teleop.clutch.value and session.hand.clutch, 30, "the page's clutch to be held")
+        wait_for(lambda: service.teleop.get(sid).state == "engaged", 30, "the robot to follow the hand")
+        _shot(driver, "teleop-4-hand.png")
+        wait_for(lambda: cams.elapsed(service.teleop.clock()) > operator.duration_s + 1.0, 60,
+                 "the operator to finish the task")
+    finally:
+        scene.show_teleop_hand = show
+        session.loop.on_step = on_step
+    errors = []
+    for step in list(steps):
+        if step.command.state != "engaged":
+            continue
+        truth, _ = retarget_frame(operator.keypoints_at(cams.elapsed(step.sent_time)), np.ones(21, bool), params)
+        errors.append(np.linalg.norm(model.fk(step.after.robot.q[None])[0, :3, 3] - truth[:3, 3]))
+    errors = np.asarray(errors)
+    drawn = [np.nanmedian(np.linalg.norm(kp - operator.keypoints_at(cams.elapsed(t)), axis=1))
+             for t, kp in draws if t is not None and len(kp) == 21]
+    engaged = sum(s.command.state == "engaged" for s in steps)
+    print(f"hand mode: {engaged}/{len(steps)} engaged steps, TCP to the retargeted wrist median "
+          f"{np.median(errors) * 1000:.1f} mm, p95 {np.percentile(errors, 95) * 1000:.1f} mm, max "
+          f"{errors.max() * 1000:.1f} mm; {len(draws)} hand skeletons drawn, "
+          f"{(len(draws) - 1) / max(1e-9, draws[-1][0] - draws[0][0]):.1f} per second of capture time, "
+          f"median {np.median(drawn) * 1000:.1f} mm from the true hand")
+    assert engaged >= 0.8 * len(steps)
+    assert np.median(errors) < HAND_TRACKING_MEDIAN_M and np.percentile(errors, 95) < HAND_TRACKING_P95_M
+    assert len(draws) >= 10 and len({t for t, _ in draws}) == len(draws)  # redrawn for each new capture
+    assert np.median(drawn) < HAND_DRAWN_MEDIAN_M
+    assert scene._teleop_hand and scene._teleop_hand[0].visible
+    info = service.teleop.stop(sid)
+    assert info.hand_keypoints is None
+    wait_for(lambda: scene.teleop_hand_shown is None, 30, "the hand skeleton to be removed with the session")
+    assert not scene._teleop_hand
+    assert service.episodes.get(info.episode_id).sim_success  # the operator closed the laptop through the robot

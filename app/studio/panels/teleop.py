@@ -10,7 +10,9 @@
   go, or the browser that held it disconnects, the targets stop and the dead-man stop
   halts the robot 0.5 s later (releasing stops it at once).
 - Hand mode: the live hand sets the target (on the simulator: the simulated capture
-  rig watching a synthetic operator); *Clutch* must be on for the robot to move.
+  rig watching a synthetic operator); *Clutch* must be on for the robot to move. The
+  live triangulated hand skeleton is drawn in the 3D scene at the control rate (each
+  new capture), and removed when the session ends.
 - *Gripper*: open / close (gizmo mode; the hand's own opening in hand mode).
 - The session state (idle / refused and why / ramping / engaged / dead-man /
   e-stopped) is always shown, with the latency and steps.
@@ -101,6 +103,7 @@ class TeleopPanel:
         self._lock = threading.Lock()
         self._trail: deque[np.ndarray] = deque(maxlen=TRAIL)
         self._gripper = 0.0
+        self._hand_time: float | None = None  # capture time of the hand drawn now
         tasks = tuple(t.name for t in ctx.service.tasks())
         with gui.add_folder("Teleop"):
             self.estop = EstopButton(ctx, gui)
@@ -168,6 +171,8 @@ class TeleopPanel:
 
     def _ended(self) -> None:
         self._held.clear()
+        self.ctx.scene.show_teleop_hand(None)
+        self._hand_time = None
         self.latch.value = False
         self.clutch.value = False
         self.stop.disabled, self.start.disabled = True, False
@@ -243,12 +248,21 @@ class TeleopPanel:
                 except ValidationError as exc:
                     self.state.content = f"**target refused** · {exc}"
                     continue
+            if info.mode == "hand" and info.active:
+                self._draw_hand(info)
             if tick % DRAW_EVERY == 0 or not info.active:
                 self._draw(info)
             if not info.active:
                 self._ended()
                 self.session_id = None
                 self.ctx.emit("episodes")
+
+    def _draw_hand(self, info: Any) -> None:
+        """The live hand skeleton, when a new capture was tracked (at most the loop's rate)."""
+        if info.hand_keypoints is None or info.hand_time == self._hand_time:
+            return
+        self._hand_time = info.hand_time
+        self.ctx.scene.show_teleop_hand(np.array([[np.nan] * 3 if p is None else p for p in info.hand_keypoints]))
 
     def _draw(self, info: Any) -> None:
         tcp = np.asarray(info.tcp_pose)
