@@ -27,17 +27,6 @@ class FakeClock:
         return self.now
 
 
-@pytest.fixture()
-def env():
-    from demodiffusion_core.sim.task import TaskEnv
-    from demodiffusion_core.sim.tasks import make_task
-
-    task = make_task("close_laptop")
-    e = TaskEnv(task, task.nominal_layout())
-    yield e
-    e.close()
-
-
 def _loop(env, config: TeleopConfig | None = None) -> tuple[TeleopLoop, FakeClock]:
     clock = FakeClock()
     obs = env.reset(HOME_Q)

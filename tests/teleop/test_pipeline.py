@@ -113,17 +113,6 @@ class GatedPolicy:
         return out
 
 
-@pytest.fixture()
-def env():
-    from demodiffusion_core.sim.task import TaskEnv
-    from demodiffusion_core.sim.tasks import make_task
-
-    task = make_task("close_laptop")
-    e = TaskEnv(task, task.nominal_layout())
-    yield e
-    e.close()
-
-
 def test_a_late_refinement_sends_the_newest_chunks_plan_for_this_tick(env):
     policy = GatedPolicy()
     controller = TeleopController(TeleopConfig(noise_level=0.2), policy=policy, prompt="close the laptop")
