@@ -97,6 +97,17 @@ def _in_body(p, T_world_body: np.ndarray):  # noqa: ANN001, ANN202 - a geoms.Pri
     return dataclasses.replace(p, position=local[:3, 3].copy(), quat_wxyz=_quat_wxyz(local[:3, :3]))
 
 
+def _subtrees(model: mujoco.MjModel, bodies: dict) -> dict[str, list[str]]:
+    """Top-level body name -> the drawn bodies in its subtree (itself first)."""
+    out: dict[str, list[str]] = {}
+    for name in bodies:
+        bid = model.body(name).id
+        while int(model.body_parentid[bid]) != 0:
+            bid = int(model.body_parentid[bid])
+        out.setdefault(model.body(bid).name, []).append(name)
+    return {root: sorted(names, key=lambda b: b != root) for root, names in out.items()}
+
+
 def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
     quat = np.empty(4)
     mujoco.mju_mat2Quat(quat, np.asarray(rotation, dtype=np.float64).ravel())
@@ -118,6 +129,10 @@ class StudioScene:
         self._track: Track | None = None
         self._task_nodes: list[viser.SceneNodeHandle] = []
         self._body_nodes: dict[str, viser.SceneNodeHandle] = {}
+        #: top-level body -> the bodies it carries (itself first), and every body's pose as
+        #: the layout put it (`move_object` moves a placed object's whole subtree).
+        self._subtrees: dict[str, list[str]] = {}
+        self._laid_out: dict[str, np.ndarray] = {}
         #: body -> (4, 4) world pose drawn now (for tests).
         self.object_poses_shown: dict[str, np.ndarray] = {}
         self._camera_nodes: list[viser.SceneNodeHandle] = []
@@ -192,6 +207,7 @@ class StudioScene:
             rig = rig_from_model(env.model, env.data)
             bodies = {p.body: _pose_matrix(env.data.xpos[env.model.body(p.body).id],
                                            env.data.xquat[env.model.body(p.body).id]) for p in primitives}
+            subtrees = _subtrees(env.model, bodies)
         finally:
             env.close()
         with self._lock, self._server.atomic():
@@ -209,7 +225,15 @@ class StudioScene:
                 add_primitives(self._scene, f"/task/{body}", local)  # removed with their body's frame
         self.task_primitives = len(primitives)
         self.object_poses_shown = {b: T.copy() for b, T in bodies.items()}
+        self._subtrees, self._laid_out = subtrees, {b: T.copy() for b, T in bodies.items()}
         return rig
+
+    def move_object(self, body: str, delta: np.ndarray) -> None:
+        """Move the top-level `body` and what it carries (a laptop and its lid) by the
+        world transform `delta` (4, 4) from where the layout put them (a placement
+        being dragged); a body not drawn is skipped."""
+        laid = self._laid_out
+        self.set_object_poses({b: np.asarray(delta) @ laid[b] for b in self._subtrees.get(body, ()) if b in laid})
 
     def set_object_poses(self, poses: dict[str, np.ndarray]) -> None:
         """Move the task's bodies to world poses (body -> (4, 4)); unknown bodies are skipped."""

@@ -1,6 +1,7 @@
 """Demo panel: pick, import (release .npy / our .npz, or multi-view videos plus a rig),
 record (from the cameras of a stored rig when they are connected, else from the
-simulated capture rig), delete.
+simulated capture rig), delete; its Scene folder places the task's objects
+(`panels.scene_placement`).
 
 Picking a demo draws it: the task scene with the demo's layout, the capture rig, the
 human hand, the retargeted path; then tells the other panels ("demo" event).
@@ -15,6 +16,7 @@ import numpy as np
 import viser
 
 from app.studio.panels.common import IdDropdown, StudioContext, job_failed
+from app.studio.panels.scene_placement import ScenePanel
 from app.studio.track import Track, finger_from_closing
 from demodiffusion_core.errors import ValidationError
 
@@ -108,6 +110,8 @@ class DemoPanel:
             self.info = gui.add_markdown("Pick a demo, or record one below.")
             self.delete = gui.add_button("Delete demo", color="red", icon=viser.Icon.TRASH,
                                          hint="removes the demo; its rollouts keep their logs")
+            #: where the task's objects stand for this demo (a gizmo, the fit to the hand's path)
+            self.scene = ScenePanel(ctx, gui)
             with gui.add_folder("Record (simulated capture rig)", expand_by_default=True):
                 gui.add_markdown("A synthetic human performs the task in front of the simulation's "
                                  "four capture cameras; its hand is estimated per view and triangulated.")

@@ -140,6 +140,7 @@ class RefinePanel:
             time_offset_s=float(self.time_offset.value), nudge=tuple(float(v) for v in self.nudge.value),
             smoothing=self.smoothing.value, close_threshold=float(self.close_threshold.value),
             variant=self.variant.value,
+            scene=self.ctx.service.get_demo(demo_id).edits.scene,  # the Scene folder's placement stays
         )
         info = self.ctx.service.edit_demo(demo_id, edits)
         show_demo(self.ctx, demo_id)

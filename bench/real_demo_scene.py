@@ -1,0 +1,86 @@
+"""The real closelaptop demo executed in its fitted scene against the nominal scene.
+
+`python -m bench.real_demo_scene [--seeds 5] [--noise-levels 0,0.2] [--json]`: through
+the studio service (bundled policy, a temporary data folder), the authors' release demo
+is imported twice: once in the task's nominal scene, once with the scene the studio
+fits to its hand path (`POST /api/demos/{id}/fit-scene`, stored as `edits.scene`, as the
+bundled example is). Each (scene, k, seed) is one simulated rollout; reported: success,
+and the lid's hinge angle at the end (from the rollout's MCAP world: 105 deg is where
+it starts, below 10 deg is closed, above 105 it was pushed open).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+
+def run(seeds: int, noise_levels: list[float]) -> dict:
+    import torch
+
+    from demodiffusion_core.logs.rollout_log import read_rollout_log
+    from server.schemas import DemoEditsPatch, RolloutRequest
+    from server.service import ServiceConfig, StudioService
+
+    torch.set_num_threads(1)
+    data = (resources.files("demodiffusion_core") / "data" / "closelaptop_righthand_3d_keypoints.npy").read_bytes()
+    with tempfile.TemporaryDirectory() as root, \
+            StudioService(ServiceConfig(data_dir=Path(root), seed_examples=False, prefetch_previews=False)) as service:
+        nominal = service.import_demo(data, "closelaptop_righthand_3d_keypoints.npy", "close_laptop", name="nominal").id
+        fitted = service.import_demo(data, "closelaptop_righthand_3d_keypoints.npy", "close_laptop", name="fitted").id
+        fit = service.fit_scene(fitted)
+        service.edit_demo(fitted, DemoEditsPatch(scene=fit.placement))
+        rows = []
+        for scene, demo_id in (("nominal", nominal), ("fitted", fitted)):
+            for k in noise_levels:
+                for seed in range(seeds):
+                    method = "kinematic" if k == 0 else "demodiffusion"
+                    start = time.perf_counter()
+                    job, rollout_id = service.start_rollout(RolloutRequest(demo_id=demo_id, method=method,
+                                                                           noise_level=k, seed=seed))
+                    done = service.wait_job(job.id, 600)
+                    log = read_rollout_log(service.rollout_mcap_path(rollout_id))
+                    lid = log.object_joints.get("laptop_hinge", np.array([np.nan]))
+                    rows.append({"scene": scene, "noise_level": k, "seed": seed, "state": done.state,
+                                 "success": bool((done.result or {}).get("success")),
+                                 "lid_end_deg": float(np.degrees(lid[-1])), "lid_min_deg": float(np.degrees(lid.min())),
+                                 "seconds": time.perf_counter() - start})
+    summary = {}
+    for r in rows:
+        key = f"{r['scene']} k={r['noise_level']:g}"
+        s = summary.setdefault(key, {"successes": 0, "runs": 0, "lid_end_deg": []})
+        s["successes"] += r["success"]
+        s["runs"] += 1
+        s["lid_end_deg"].append(round(r["lid_end_deg"], 1))
+    return {"fit": {"placement": {n: p.model_dump() for n, p in fit.placement.items()}, "rms_mm": fit.rms_mm,
+                    "frames_used": [fit.frames_used[0], fit.frames_used[-1], len(fit.frames_used)],
+                    "details": fit.details},
+            "nominal_placement": {n: p.model_dump() for n, p in fit.nominal.items()},
+            "summary": summary, "rollouts": rows}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--noise-levels", default="0,0.2", help="comma-separated k (0 = kinematic)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    args = p.parse_args()
+    out = run(args.seeds, [float(v) for v in args.noise_levels.split(",")])
+    if args.json:
+        print(json.dumps(out))
+        return
+    f = out["fit"]
+    laptop = f["placement"]["laptop"]
+    print(f"fitted laptop at {np.round(laptop['xyz'], 3).tolist()} m, yaw {laptop['yaw_deg']:.1f} deg; "
+          f"RMS {f['rms_mm']:.1f} mm over frames {f['frames_used'][0]}-{f['frames_used'][1]} ({f['frames_used'][2]} used)")
+    for key, s in out["summary"].items():
+        print(f"{key:>18}: {s['successes']}/{s['runs']} success; lid at the end (deg): {s['lid_end_deg']}")
+
+
+if __name__ == "__main__":
+    main()
