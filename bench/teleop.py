@@ -36,8 +36,8 @@ replaced in the same conditions:
   held: the robot follows the hand (engaged);
 - `synthetic_4views_assist_k0.2` / `_k0.4`: the same with DemoDiffusion assist on
   the bundled policy (one torch thread), refined per chunk in the assist's worker;
-  `synthetic_4views_assist_k0.2_per_tick`: the previous assist, one refinement inside
-  every tick (the loop gives the controller no deadline).
+  `..._per_tick`: the previous assist, one refinement inside every tick (the loop
+  gives the controller no deadline). k = 0.4 is 8 denoising steps, k = 0.2 four.
 The states the controller was in are counted per configuration. `accuracy` compares
 the two landmark models on the drawn hand's own keypoints (where they were drawn):
 the 2D error per view (px) and the 3D error of the triangulated keypoints (mm), video
@@ -245,7 +245,7 @@ def run(repeats: int = 1, seconds: float = SECONDS) -> dict:
         out["configs"][f"synthetic_{views}views"] = _run_loop(
             cams, lambda rig=rig: LiveHandTracker(rig, operator.retarget_params()), seconds) | {"views": views}
     policy, _ = load_policy(bundled_checkpoint_path())
-    for k, per_tick in ((0.2, True), (0.2, False), (0.4, False)):
+    for k, per_tick in ((0.2, True), (0.2, False), (0.4, True), (0.4, False)):
         name = f"synthetic_4views_assist_k{k}" + ("_per_tick" if per_tick else "")
         out["configs"][name] = _run_loop(
             lambda: SimulatedHandCameras(operator, rig4, rng=np.random.default_rng(0)),
