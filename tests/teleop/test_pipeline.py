@@ -154,3 +154,57 @@ def test_a_late_refinement_sends_the_newest_chunks_plan_for_this_tick(env):
     finally:
         policy.gate.set()
         controller.close()
+
+
+class DrawnCamera:
+    """A live camera (`capture.live.FrameSource`) showing the bench's drawn hand at 30 fps."""
+
+    def __init__(self, name: str, frames: list[np.ndarray]) -> None:
+        self.name, self.width, self.height = name, 640, 480
+        self.frames, self.index, self.closed = frames, 0, threading.Event()
+
+    def read(self):  # noqa: ANN201
+        import time
+
+        if self.closed.wait(1 / 30):
+            return None
+        self.index += 1
+        return self.frames[self.index % len(self.frames)], time.time_ns()
+
+    def close(self) -> None:
+        self.closed.set()
+
+
+def test_live_cameras_through_mediapipe_pipelined_give_the_drawn_hand_with_capture_times():
+    """With a rig: grabber threads, MediaPipe per view (`LIVE_MEDIAPIPE`, parallel views),
+    the pipelined tick. The tracked keypoints lie on the drawn hand (its 3D truth from the
+    stereo geometry), stamped with the frames' capture times on the loop's clock."""
+    import time
+
+    from bench.teleop import DrawnHandCameras, stereo_rig_above_table
+    from demodiffusion_core.hand.estimators.mediapipe import MediaPipeEstimator
+    from demodiffusion_core.teleop.hand import LIVE_MEDIAPIPE, CameraHandSource, ImageViews
+
+    rig = stereo_rig_above_table()
+    seen: list[TrackedHand] = []
+    with ImageViews(MediaPipeEstimator(LIVE_MEDIAPIPE), rig.names) as views:
+        drawn = DrawnHandCameras(views, frames=1)  # one still frame per view: its truth is known
+        truth = drawn.truth_3d(rig)[0]
+        source = CameraHandSource([DrawnCamera(n, [drawn.frames[0][n]]) for n in rig.names], views, time.monotonic)
+        hand = HandTeleop(source, LiveHandTracker(rig), TeleopController(TeleopConfig()), budget_s=0.05,
+                          on_tracked=seen.append)
+        try:
+            while len(seen) < 5:
+                now = time.monotonic()
+                hand.tick(now)
+                assert hand._job.wait(30)
+                assert not seen or seen[-1].time <= time.monotonic()
+                time.sleep(1 / 15)
+        finally:
+            hand.close()
+            source.close()
+    last = seen[-1]
+    assert last.stages["estimate"] > 0 and last.stages["estimate_sum"] >= last.stages["estimate"]
+    assert last.stages["capture_to_input"] >= last.stages["read"]  # the capture time precedes the read
+    err = np.linalg.norm(last.keypoints - truth, axis=1)
+    assert np.isfinite(err).sum() >= 18 and np.nanmedian(err) < 0.01  # measured: 4 mm (bench teleop accuracy)
