@@ -163,7 +163,7 @@ class DrawnCamera:
         self.name, self.width, self.height = name, 640, 480
         self.frames, self.index, self.closed = frames, 0, threading.Event()
 
-    def read(self):  # noqa: ANN201
+    def read(self):
         import time
 
         if self.closed.wait(1 / 30):
@@ -183,7 +183,11 @@ def test_live_cameras_through_mediapipe_pipelined_give_the_drawn_hand_with_captu
 
     from bench.teleop import DrawnHandCameras, stereo_rig_above_table
     from demodiffusion_core.hand.estimators.mediapipe import MediaPipeEstimator
-    from demodiffusion_core.teleop.hand import LIVE_MEDIAPIPE, CameraHandSource, ImageViews
+    from demodiffusion_core.teleop.hand import (
+        LIVE_MEDIAPIPE,
+        CameraHandSource,
+        ImageViews,
+    )
 
     rig = stereo_rig_above_table()
     seen: list[TrackedHand] = []
