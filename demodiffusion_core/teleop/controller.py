@@ -335,7 +335,8 @@ class TeleopController:
         horizon = self.config.horizon if k > 0 else 1
         retargeted = chunk_toward(q, q_goal, gripper, horizon, self._max_step, self.config.rate_hz)
         if k > 0:
-            chunk, waited = self._assisted(retargeted, inp.time, now, deadline)
+            remaining = None if deadline is None else deadline - now - (time.perf_counter() - start)
+            chunk, waited = self._assisted(retargeted, inp.time, remaining)
             offset = self._ticks - chunk.tick
             retargeted, refined, input_time = chunk.retargeted[offset:], chunk.refined[offset:], chunk.input_time
             action = refined[0].copy()
@@ -351,14 +352,16 @@ class TeleopController:
 
     # ------------------------------------------------------------- helpers
 
-    def _assisted(self, retargeted: np.ndarray, input_time: float, now: float,
-                  deadline: float | None) -> tuple[RefinedChunk, float]:
-        """The refined chunk this tick's action comes from, and the seconds waited for it."""
+    def _assisted(self, retargeted: np.ndarray, input_time: float,
+                  remaining: float | None) -> tuple[RefinedChunk, float]:
+        """The refined chunk this tick's action comes from, and the seconds waited for it
+        (at most `remaining` seconds, the time to the tick's deadline, when a refined chunk
+        covers this tick; None: no deadline)."""
         start = time.perf_counter()
         planner, tick, history = self._planner, self._ticks, np.stack(self._history)
         submitted = planner.submit(tick, history, retargeted, input_time)  # skipped while one is in work
         chunk = planner.usable(tick)
-        if chunk is None or deadline is None:
+        if chunk is None or remaining is None:
             # no deadline, or no refined chunk covers this tick yet (an engagement's first
             # tick): wait for this tick's own chunk
             while not submitted:  # the worker was finishing an older tick's chunk
@@ -367,7 +370,7 @@ class TeleopController:
             planner.wait()
             chunk = planner.usable(tick)
         elif chunk.tick != tick:  # this tick's chunk may still make the deadline
-            planner.wait(max(0.0, deadline - now))
+            planner.wait(max(0.0, remaining))
             chunk = planner.usable(tick) or chunk
         return chunk, time.perf_counter() - start
 
