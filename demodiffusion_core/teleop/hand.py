@@ -19,8 +19,9 @@ teleop controller (IK and actions happen there), stamped with the capture time.
 
 Each `TrackedHand` carries its stage times (`stages`, seconds): how long the capture
 waited before it was read, the read itself (capture and per-view estimation), the
-slowest view's estimator and all views' together (what running them in parallel saves), triangulation, the causal filter, retargeting, and the time
-from capture to the input being handed to the controller.
+slowest view's estimator and all views' together (what running them in parallel
+saves), triangulation, the causal filter, retargeting, and the time from capture to
+the input being handed to the controller.
 """
 from __future__ import annotations
 
