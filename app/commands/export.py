@@ -1,8 +1,9 @@
 """`demodiffusion export lerobot` and `demodiffusion import lerobot`: LeRobotDataset v3.0.
 
 Export reads a dataset folder of docs/dataset.md (the simulated pre-training dataset and
-the teleop episodes share it: manifest.json + episodes/*.npz); import writes one. The
-format mapping is `demodiffusion_core/interop/lerobot.py`.
+the teleop episodes share it: manifest.json + episodes/*.npz) or stored rollouts (the
+studio's data or rollouts folder: `lerobot_rollouts`); import writes a dataset folder.
+The format mapping is `demodiffusion_core/interop/lerobot.py`.
 """
 from __future__ import annotations
 
@@ -22,13 +23,19 @@ from demodiffusion_core.errors import DemoDiffusionError
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("export", help="export data in other tools' formats").add_subparsers(dest="export_format",
                                                                                                 required=True)
-    x = e.add_parser("lerobot", help="a dataset folder (sim dataset, teleop episodes) as a LeRobotDataset v3.0",
-                     description="Write the episodes of a dataset folder (docs/dataset.md) as a LeRobotDataset v3.0: "
-                     "state, velocity, TCP pose, object state, actions, prompts as tasks, fps 15.")
-    x.add_argument("--data", required=True, type=Path, help="dataset folder with manifest.json")
+    x = e.add_parser("lerobot", help="a dataset folder (sim dataset, teleop episodes) or stored rollouts as a "
+                     "LeRobotDataset v3.0",
+                     description="Write the episodes of a dataset folder (docs/dataset.md) or the studio's stored "
+                     "rollouts as a LeRobotDataset v3.0: state, velocity, TCP pose, object state, actions, prompts as "
+                     "tasks, fps 15. A rollout's object state (and --videos frames) come from replaying it in its "
+                     "scene, checked against its log; rollouts that cannot map are refused by name.")
+    x.add_argument("--data", required=True, type=Path, help="dataset folder with manifest.json, or stored rollouts: the "
+                   "studio's data folder (rollouts/<id>/rollout.mcap), its rollouts folder, or one rollout folder")
     x.add_argument("--out", required=True, type=Path, help="new folder for the LeRobot dataset")
     x.add_argument("--videos", action="store_true", help="also write the policy cameras as videos: the episodes' "
-                   "image_<camera> frames, or else rendered by replaying each episode in its recorded scene")
+                   "image_<camera> frames, or else rendered by replaying each episode (or rollout) in its recorded scene")
+    x.add_argument("--skip-unmappable", action="store_true", help="rollouts: leave out (and list) those that cannot "
+                   "map (a real robot's, a deleted demo's, ...) instead of refusing the export")
     x.add_argument("--robot-type", default="panda", help="info.json robot_type (default panda)")
     x.add_argument("--json", action="store_true", help="print one JSON object")
     x.set_defaults(func=run_export)
@@ -45,7 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     y.set_defaults(func=run_import)
 
 
-def _episodes_of(data: Path, videos: bool):
+def _dataset_episodes(data: Path, videos: bool):
+    """The episodes of a dataset folder (docs/dataset.md); --videos renders the policy
+    cameras by replay for episodes without image_<camera> frames."""
+    from app.commands.lerobot_replay import replay
     from demodiffusion_core.interop.lerobot import RobotEpisode
     from demodiffusion_core.policy.data import episode_files
 
@@ -55,7 +65,8 @@ def _episodes_of(data: Path, videos: bool):
             arrays = {k: z[k] for k in z.files}
         images = {k[len("image_"):]: arrays[k] for k in arrays if k.startswith("image_")}
         if videos and not images:
-            images = render_replay(arrays, resolve_task, path.name)
+            images = replay(resolve_task(str(arrays["task"])), json.loads(str(arrays["layout"])), arrays["q"],
+                            arrays["executed_actions"], f"--videos: {path.name}", render=True).images
         extra = {k: str(arrays[k]) for k in ("task", "seed", "source", "mode", "label", "action_noise_std", "distractors")
                  if k in arrays}
         extra["file"] = path.name
@@ -66,13 +77,7 @@ def _episodes_of(data: Path, videos: bool):
                            images=images if videos else {}, extra=extra)
 
 
-#: Policy cameras rendered by `--videos` for episodes without frames, and their size.
-RENDER_SIZE = (320, 240)
-#: Largest joint difference (rad) between a replay and the recorded episode.
-REPLAY_TOLERANCE = 1e-9
-
-
-def _task_resolver(data: Path):  # noqa: ANN202 - name -> Task
+def _task_resolver(data: Path):
     """The tasks of a dataset folder by name, as its manifest's generation drew them."""
     from demodiffusion_core.sim.tasks import TASK_CLASSES, make_task
 
@@ -84,7 +89,7 @@ def _task_resolver(data: Path):  # noqa: ANN202 - name -> Task
 
         family = {t.name: t for t in training_family(int(gen["variants_per_skill"]), int(gen["family_seed"]))}
 
-    def resolve(name: str):  # noqa: ANN202
+    def resolve(name: str):
         if name in family:
             return family[name]
         if name in TASK_CLASSES:
@@ -95,50 +100,60 @@ def _task_resolver(data: Path):  # noqa: ANN202 - name -> Task
     return resolve
 
 
-def render_replay(arrays: dict, resolve_task, name: str) -> dict[str, np.ndarray]:  # noqa: ANN001
-    """The policy cameras of an episode without frames, rendered by replaying it: its scene
-    (the recorded layout) from its first joints, its executed actions step by step, each
-    frame taken before its step's action (like the observations). The simulation is
-    deterministic; a replay whose joints leave the recording (another code version) is
-    refused rather than exported with wrong images."""
-    from demodiffusion_core.sim.scene import POLICY_CAMERAS
-    from demodiffusion_core.sim.task import TaskEnv, layout_from_dict
+def _source(data: Path, videos: bool, skip_unmappable: bool) -> tuple[int, object, list[dict]]:
+    """(episode count, episode iterator, skipped rollouts) of `--data`: a dataset folder
+    (manifest.json) or stored rollouts. Every rollout is mapped (and its replay checked)
+    before anything is written, so one that cannot map refuses the export (or, with
+    --skip-unmappable, is left out and listed); with --videos each is replayed again
+    while writing, to render its frames one rollout at a time."""
+    from app.commands.lerobot_rollouts import Unmappable, find_rollouts, rollout_episode
+    from demodiffusion_core.policy.data import episode_files
 
-    env = TaskEnv(resolve_task(str(arrays["task"])), layout_from_dict(json.loads(str(arrays["layout"]))))
-    frames: dict[str, list] = {cam: [] for cam in POLICY_CAMERAS}
-    try:
-        obs = env.reset(arrays["q"][0])
-        for t, action in enumerate(arrays["executed_actions"]):
-            drift = float(np.max(np.abs(obs.robot.q - arrays["q"][t])))
-            if drift > REPLAY_TOLERANCE:
-                raise DemoDiffusionError(f"--videos: replaying {name} left the recording at step {t} (joints off by "
-                                         f"{drift:.2e} rad): made by another code version; its frames cannot be rendered")
-            for cam in POLICY_CAMERAS:
-                frames[cam].append(env.robot.render(cam, *RENDER_SIZE))
-            obs = env.step(action)
-    finally:
-        env.close()
-    return {cam: np.stack(f) for cam, f in frames.items()}
+    if (data / "manifest.json").is_file():
+        return len(episode_files(data)), _dataset_episodes(data, videos), []
+    found = find_rollouts(data)
+    if found is None:
+        raise DemoDiffusionError(f"--data {data}: neither a dataset folder (manifest.json, docs/dataset.md) nor stored "
+                                 "rollouts (DATA/rollouts/<id>/rollout.mcap, ROLLOUTS/<id>/rollout.mcap or "
+                                 "<id>/rollout.mcap)")
+    folders, demos = found
+    episodes, skipped = {}, []
+    for folder in folders:
+        try:
+            episodes[folder] = rollout_episode(folder, demos, videos=False)
+        except Unmappable as exc:
+            skipped.append({"rollout": folder.name, "reason": str(exc)})
+    if skipped and not skip_unmappable:
+        raise DemoDiffusionError(f"--data {data}: {len(skipped)} of {len(folders)} rollouts cannot be exported as "
+                                 "LeRobot episodes (--skip-unmappable leaves them out):\n  "
+                                 + "\n  ".join(s["reason"] for s in skipped))
+    if not episodes:
+        raise DemoDiffusionError(f"--data {data}: none of its {len(folders)} rollouts can be exported")
+    if videos:
+        return len(episodes), (rollout_episode(f, demos, videos=True) for f in episodes), skipped
+    return len(episodes), iter(episodes.values()), skipped
 
 
 def run_export(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from demodiffusion_core.interop.lerobot import FPS, write_dataset
-    from demodiffusion_core.policy.data import episode_files
 
     start = time.perf_counter()
-    total = len(episode_files(args.data))
+    if args.out.exists() and any(args.out.iterdir()):  # before minutes of replays
+        raise DemoDiffusionError(f"--out {args.out}: exists and is not empty; expected a new folder")
+    total, episodes, skipped = _source(args.data, args.videos, args.skip_unmappable)
     bar = tqdm(total=total, desc="export lerobot", unit="ep", file=sys.stderr, leave=False)
-    info = write_dataset(_episodes_of(args.data, args.videos), args.out, fps=FPS, robot_type=args.robot_type,
+    info = write_dataset(episodes, args.out, fps=FPS, robot_type=args.robot_type,
                          videos=args.videos, progress=lambda n: bar.update(n - bar.n))
     bar.close()
     result = {"out": str(args.out), "format": "LeRobotDataset", "codebase_version": info["codebase_version"],
               "fps": info["fps"], "robot_type": info["robot_type"], "episodes": info["total_episodes"],
               "frames": info["total_frames"], "tasks": info["total_tasks"],
-              "features": sorted(info["features"]), "seconds": time.perf_counter() - start}
+              "features": sorted(info["features"]), "skipped": skipped, "seconds": time.perf_counter() - start}
     emit(result, args.json, lambda r: f"wrote {r['episodes']} episodes ({r['frames']} frames, {r['tasks']} tasks) "
-         f"to {r['out']} as LeRobotDataset {r['codebase_version']}")
+         f"to {r['out']} as LeRobotDataset {r['codebase_version']}"
+         + "".join(f"\nskipped {s['reason']}" for s in r["skipped"]))
     return 0
 
 

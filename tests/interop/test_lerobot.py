@@ -216,7 +216,7 @@ def _recorded_dataset(root: Path, steps: int = 8) -> tuple[Path, dict[str, np.nd
     return root, {c: np.stack(f) for c, f in frames.items()}
 
 
-def test_videos_of_a_sim_dataset_are_rendered_by_replay(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_videos_of_a_sim_dataset_are_rendered_by_replay(tmp_path: Path, capsys) -> None:
     data, seen = _recorded_dataset(tmp_path / "ds")
     assert main(["export", "lerobot", "--data", str(data), "--out", str(tmp_path / "lr"), "--videos", "--json"]) == 0
     assert "observation.images.wrist" in json.loads(capsys.readouterr().out)["features"]

@@ -13,7 +13,8 @@ DEMODIFFUSION_LEROBOT=0 skips them.
    same frames, actions, tasks and images.
 2. LeRobotDataset.create/add_frame/save_episode/finalize writes episodes; our importer
    reads them back as the same arrays.
-3. LeRobotDataset reads the export of stored rollouts (the studio's rollouts folder).
+3. LeRobotDataset reads the export of stored rollouts (the studio's rollouts, with videos)
+   and sees their logged actions and states, our object states and the same video frames.
 """
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ import numpy as np
 import pytest
 
 from demodiffusion_core.interop.lerobot import FEATURES, read_episodes, write_dataset
+from demodiffusion_core.logs.rollout_log import read_rollout_log
+from tests.interop.conftest import StoredRollouts
 
 RUNNER = Path(__file__).with_name("lerobot_runner.py")
 
@@ -102,3 +105,27 @@ def test_our_importer_reads_what_lerobot_wrote(tmp_path: Path, lerobot_python: P
         np.testing.assert_array_equal(b.object_state, a.object_state.astype(np.float32))
         np.testing.assert_allclose(b.tcp_pose, a.tcp_pose, atol=1e-6)
         np.testing.assert_allclose(b.timestamps, np.arange(a.num_frames) / 15, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_lerobot_reads_our_rollout_export(stored_rollouts: StoredRollouts, rollout_videos_export: Path, tmp_path: Path,
+                                          lerobot_python: Path) -> None:
+    ours = list(read_episodes(rollout_videos_export))
+    logs = [read_rollout_log(stored_rollouts.data / "rollouts" / e.extra["rollout_id"] / "rollout.mcap") for e in ours]
+    _run(lerobot_python, "read", str(rollout_videos_export), str(tmp_path / "seen.npz"))
+    seen = np.load(tmp_path / "seen.npz")
+    meta = json.loads(str(seen["meta"]))
+    n = [log.steps for log in logs]
+    assert (meta["fps"], meta["robot_type"], meta["total_episodes"], meta["num_frames"]) == (15, "panda", 2, sum(n))
+    assert sorted(meta["video_keys"]) == ["observation.images.exterior", "observation.images.wrist"]
+    assert list(seen["tasks"]) == [e.prompt for e in ours for _ in range(e.num_frames)]
+    # what LeRobot sees against the rollouts' own logs
+    np.testing.assert_array_equal(seen["value/action"], np.concatenate([log.actions for log in logs]).astype(np.float32))
+    state = np.concatenate([np.column_stack([log.q[:k], log.gripper_opening[:k]]) for log, k in zip(logs, n)])
+    np.testing.assert_array_equal(seen["value/observation.state"], state.astype(np.float32))
+    np.testing.assert_array_equal(seen["value/observation.environment_state"],
+                                  np.concatenate([e.object_state for e in ours]).astype(np.float32))
+    for cam in ("exterior", "wrist"):  # LeRobot's decoding of the videos against ours (PyAV) of the same files
+        got = seen[f"image/observation.images.{cam}"].astype(float)
+        frames = np.concatenate([e.images[cam] for e in ours]).astype(float)
+        assert got.shape == frames.shape and np.abs(got - frames).mean() < 1
