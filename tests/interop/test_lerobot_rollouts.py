@@ -90,20 +90,47 @@ def test_rollout_videos_show_what_the_log_showed(stored_rollouts: StoredRollouts
                 assert err < 8, (task, cam, k, err)  # AV1 against JPEG of one rendering
 
 
+def _real_robot_log(folder: Path) -> None:
+    """A rollout log as the service writes one for a real arm (no images, no world source,
+    extra.robot = its name); a simulated arm stands in for its observations."""
+    from demodiffusion_core.logs.rollout_log import RolloutLogger, RolloutMetadata
+    from demodiffusion_core.rollout import ReplanRecord
+    from demodiffusion_core.sim.episodes import episode_layout
+    from demodiffusion_core.sim.task import TaskEnv
+    from demodiffusion_core.sim.tasks import make_task
+
+    task = make_task("close_laptop")
+    env = TaskEnv(task, episode_layout(task, 0, stream="eval"))
+    meta = RolloutMetadata("kinematic", 0.0, 0, task.name, "demo-000000000000", extra=(("robot", "franka"),))
+    folder.mkdir(parents=True)
+    try:
+        with RolloutLogger(folder / "rollout.mcap", metadata=meta, env=env) as logger:
+            obs = env.reset()
+            logger.on_step(obs)
+            chunk = np.zeros((10, 8))
+            logger.on_replan(ReplanRecord(0, obs, chunk, chunk, chunk[:2], 0.0))
+            for action in chunk[:2]:
+                logger.on_step(env.step(action))
+    finally:
+        env.close()
+
+
 def test_rollouts_that_cannot_map_are_refused_by_name(stored_rollouts: StoredRollouts, tmp_path: Path, capsys) -> None:
     data = tmp_path / "data"
     shutil.copytree(stored_rollouts.data, data)
     shutil.rmtree(data / "demos" / stored_rollouts.demos["pick_bear"])  # rollouts keep their logs
     gone = stored_rollouts.rollouts["pick_bear"]
+    _real_robot_log(data / "rollouts" / "roll-000000000000")
     assert main(["export", "lerobot", "--data", str(data), "--out", str(tmp_path / "lr")]) == 2
     err = capsys.readouterr().err
-    assert f"rollout {gone}" in err and "is not in" in err and "1 of 2 rollouts" in err
+    assert f"rollout {gone}: its demo" in err and "is not in" in err and "2 of 3 rollouts" in err
+    assert "rollout roll-000000000000: ran on robot 'franka', not the simulator" in err
     assert not (tmp_path / "lr").exists() and not (tmp_path / "lr.partial").exists()
 
     assert main(["export", "lerobot", "--data", str(data / "rollouts"), "--out", str(tmp_path / "lr"), "--json",
                  "--skip-unmappable"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["episodes"] == 1 and [s["rollout"] for s in out["skipped"]] == [gone]
+    assert out["episodes"] == 1 and sorted(s["rollout"] for s in out["skipped"]) == sorted([gone, "roll-000000000000"])
     (ep,) = read_episodes(tmp_path / "lr", videos=False)
     assert ep.task == "close_laptop"
 
