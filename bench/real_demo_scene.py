@@ -7,6 +7,11 @@ fits to its hand path (`POST /api/demos/{id}/fit-scene`, stored as `edits.scene`
 bundled example is). Each (scene, k, seed) is one simulated rollout; reported: success,
 and the lid's hinge angle at the end (from the rollout's MCAP world: 105 deg is where
 it starts, below 10 deg is closed, above 105 it was pushed open).
+
+`--sweep`: a side experiment outside the studio (the service imports with the paper's
+zero tool offset): the demo nudged up by 0 and by the fit's shut-height offset (the
+hand shut the lid that far below the simulated lid's top), refitted, then executed
+kinematically in that fitted scene for tool offsets 0-0.14 m along the approach axis.
 """
 from __future__ import annotations
 
@@ -64,12 +69,64 @@ def run(seeds: int, noise_levels: list[float]) -> dict:
             "summary": summary, "rollouts": rows}
 
 
+def sweep(offsets=(0.0, 0.04, 0.08, 0.12, 0.14)) -> list[dict]:
+    """Kinematic rollouts of the (nudged, refitted) real demo at several tool offsets."""
+    import torch
+
+    from demodiffusion_core.demo import retarget_to_robot
+    from demodiffusion_core.hand.io import load_release_npy
+    from demodiffusion_core.robot.ik import IKSolver
+    from demodiffusion_core.rollout import ExecutorConfig, execute
+    from demodiffusion_core.sim.scene_fit import fit_scene
+    from demodiffusion_core.sim.task import TaskEnv
+    from demodiffusion_core.sim.tasks import make_task
+    from demodiffusion_core.types import HandTrajectory, RetargetParams
+
+    torch.set_num_threads(1)
+    data = (resources.files("demodiffusion_core") / "data" / "closelaptop_righthand_3d_keypoints.npy").read_bytes()
+    raw, _ = load_release_npy(data)
+    solver, task, rows = IKSolver(), make_task("close_laptop"), []
+    shut = fit_scene("close_laptop", raw).details["shut_height_offset_mm"] / 1e3
+    for dz in (0.0, -shut):
+        hand = HandTrajectory(raw.keypoints + [0.0, 0.0, dz], raw.valid, raw.timestamps, raw.rate_hz,
+                              raw.handedness, raw.confidence)
+        fit = fit_scene("close_laptop", hand)
+        layout = task.nominal_layout()
+        layout = type(layout)(fit.placements, layout.distractors, layout.params)
+        for offset in offsets:
+            demo = retarget_to_robot(hand, RetargetParams(tool_offset=(0.0, 0.0, offset)), solver)
+            env = TaskEnv(task, layout)
+            try:
+                episode = execute(env, demo, ExecutorConfig(method="kinematic", noise_level=0.0, seed=0, horizon=10,
+                                                            open_loop=8), None, solver)
+                lid = float(np.degrees(task.lid_angle(env)))
+            finally:
+                env.close()
+            rows.append({"nudge_z_m": dz, "fit_rms_mm": fit.rms_mm, "contact_radius_m": fit.details["contact_radius_m"],
+                         "laptop_xyz": list(fit.placements[0].pos), "tool_offset_m": offset,
+                         "unreachable_frames": int((~demo.ik.reachable).sum()), "success": bool(episode.success),
+                         "lid_end_deg": lid})
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--noise-levels", default="0,0.2", help="comma-separated k (0 = kinematic)")
+    p.add_argument("--sweep", action="store_true", help="the tool-offset / height side experiment instead")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
+    if args.sweep:
+        rows = sweep()
+        if args.json:
+            print(json.dumps({"sweep": rows}))
+            return
+        for r in rows:
+            print(f"nudge z {1e3 * r['nudge_z_m']:+.0f} mm (fit RMS {r['fit_rms_mm']:.1f} mm, contact "
+                  f"{100 * r['contact_radius_m']:.1f} cm, laptop x {r['laptop_xyz'][0]:.3f}): tool offset "
+                  f"{r['tool_offset_m']:.2f} m -> success {r['success']}, lid {r['lid_end_deg']:.0f} deg, "
+                  f"{r['unreachable_frames']} unreachable frames")
+        return
     out = run(args.seeds, [float(v) for v in args.noise_levels.split(",")])
     if args.json:
         print(json.dumps(out))
