@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import FastAPI, Path as PathParam
+from fastapi import FastAPI
+from fastapi import Path as PathParam
 
 from server.scenes import SceneSuggestion
 from server.schemas import ID_PATTERN
@@ -19,7 +20,7 @@ from server.schemas import ID_PATTERN
 DemoId = Annotated[str, PathParam(pattern=ID_PATTERN, description="e.g. demo-0123456789ab")]
 
 
-def add_scene_routes(app: FastAPI, s: Any, responses: dict) -> None:  # noqa: ANN401 - the StudioService
+def add_scene_routes(app: FastAPI, s: Any, responses: dict) -> None:
     """Register the route above on `app`, over the service `s`."""
 
     @app.post("/api/demos/{demo_id}/fit-scene", response_model=SceneSuggestion, responses=responses)

@@ -33,8 +33,8 @@ Units: metres, radians (degrees where a field says so); world = robot base frame
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -206,7 +206,7 @@ def fit_close_laptop(hand: HandTrajectory, hand_filter: HandFilter | None = None
                          f"any lid arc; expected under {MAX_RMS_M * 1e3:.0f} mm for a hand closing a laptop")
     hx, hy, yaw, rho = (float(v) for v in x)
     yaw = float(np.arctan2(np.sin(yaw), np.cos(yaw)))
-    ex, ey = _yaw_axes(yaw)
+    ex, _ = _yaw_axes(yaw)
     base = np.array([hx, hy]) - float(g.hinge_local[0]) * ex[:2]  # hinge_local is (depth / 2, 0, h) in the frame
     d = pads[used] - np.array([hx, hy, hinge_z])
     angles = np.degrees(np.arctan2(d[:, 2], -(d @ ex)))  # the lid's angle at each used frame (0 shut)

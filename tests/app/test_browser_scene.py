@@ -104,7 +104,7 @@ def _lid_angle_deg(pose: np.ndarray, laptop: np.ndarray) -> float:
 
 
 def test_a_fitted_scene_replay_shows_the_lid_closing(scene_studio) -> None:
-    driver, viewer, service, real_id, synthetic_id = scene_studio
+    driver, viewer, service, _, synthetic_id = scene_studio
     _pick(driver, viewer, synthetic_id)
     fit = _fit_and_save(driver, viewer, service, synthetic_id)
     assert fit.rms_mm < 10
@@ -126,7 +126,7 @@ def test_a_fitted_scene_replay_shows_the_lid_closing(scene_studio) -> None:
 def test_the_real_demo_replays_in_its_fitted_scene_and_the_gizmo_changes_the_placement(scene_studio) -> None:
     from selenium.webdriver.common.actions.action_builder import ActionBuilder
 
-    driver, viewer, service, real_id, synthetic_id = scene_studio
+    driver, viewer, service, real_id, _ = scene_studio
     _pick(driver, viewer, real_id)
     fit = _fit_and_save(driver, viewer, service, real_id)
     done = _execute_kinematic_and_replay(driver, viewer, service, real_id)

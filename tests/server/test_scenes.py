@@ -104,7 +104,7 @@ def test_fit_scene_is_refused_for_a_task_without_a_fit(client, service) -> None:
 
 
 def test_the_bundled_real_demo_is_seeded_with_its_fitted_scene(make_service, monkeypatch) -> None:
-    import demodiffusion_core.sim.tasks as tasks
+    from demodiffusion_core.sim import tasks
 
     # the release demo and one synthetic demo: the other seven are not the point
     monkeypatch.setattr(tasks, "TASK_CLASSES", {"close_laptop": tasks.CloseLaptop})

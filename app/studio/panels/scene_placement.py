@@ -27,7 +27,8 @@ def _yaw_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
     return (float(np.cos(yaw_rad / 2)), 0.0, 0.0, float(np.sin(yaw_rad / 2)))
 
 
-def _pose(xyz, yaw_rad: float) -> np.ndarray:  # noqa: ANN001 - a (3,) sequence
+def _pose(xyz, yaw_rad: float) -> np.ndarray:
+    """(4, 4) the pose at (3,) `xyz` turned by `yaw_rad` about z."""
     T = np.eye(4)
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     T[:2, :2] = [[c, -s], [s, c]]
@@ -35,7 +36,8 @@ def _pose(xyz, yaw_rad: float) -> np.ndarray:  # noqa: ANN001 - a (3,) sequence
     return T
 
 
-def _yaw_of(wxyz) -> float:  # noqa: ANN001 - a (4,) quaternion
+def _yaw_of(wxyz) -> float:
+    """The turn about z, radians, of a (w, x, y, z) quaternion."""
     w, x, y, z = (float(v) for v in wxyz)
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
@@ -77,8 +79,8 @@ class ScenePanel:
 
     # ------------------------------------------------------------------ state
 
-    def _shown(self, data) -> None:  # noqa: ANN001 - a DemoData
-        """A demo was drawn: its layout's objects become the gizmo's placements."""
+    def _shown(self, data) -> None:
+        """A demo was drawn (its `DemoData`): its layout's objects become the gizmo's placements."""
         self._laid_out = {p["name"]: {"xyz": [float(v) for v in p["pos"]], "yaw_deg": float(np.degrees(p["yaw"]))}
                           for p in data.layout["objects"]}
         self.placements = {k: dict(v) for k, v in self._laid_out.items()}
@@ -123,7 +125,8 @@ class ScenePanel:
 
     # ------------------------------------------------------------------ actions
 
-    def _dragged(self, event) -> None:  # noqa: ANN001 - a viser TransformControlsEvent
+    def _dragged(self, event) -> None:
+        """The gizmo moved (a viser TransformControlsEvent): the object follows, unsaved."""
         handle = event.target
         name = self.object.value
         if name not in self.placements:
