@@ -79,8 +79,9 @@ class ServiceConfig:
     policy_url: ws://host:port of a policy server (`demodiffusion policy serve`); when set
         it is used instead of `policy_path`, for previews and rollouts alike.
     max_upload_bytes: largest accepted upload (413 above).
-    seed_examples: on first start, create the real closelaptop demo and one
-        synthetic demo per task (as a background job).
+    seed_examples: on first start, create the real closelaptop demo (its scene fitted
+        to its hand path: `server.scenes`) and one synthetic demo per task (as a
+        background job).
     open_loop: actions executed per re-plan (the paper's 8).
     image_every: the rollout log stores camera images every this many steps.
     frame_every: `rollout_frame` is refreshed every this many steps.
