@@ -52,8 +52,9 @@ from demodiffusion_core.types import NUM_KEYPOINTS, RetargetParams
 #: than the full one; `bench teleop`'s `accuracy` measures both on the drawn hand).
 LIVE_MEDIAPIPE = MediaPipeConfig(max_num_hands=1, model_complexity=0)
 #: A pipelined tick waits for its capture at most this fraction of the control period
-#: (the rest is for the IK and sending; the assist falls back on its refined chunk).
-PIPELINE_BUDGET_FRACTION = 0.75
+#: (the rest is for the IK, sending and the scheduling delays of a loaded machine; the
+#: assist falls back on its refined chunk). Two lite views take 13-25 ms here.
+PIPELINE_BUDGET_FRACTION = 0.5
 
 
 @dataclass(frozen=True, eq=False)
