@@ -116,9 +116,11 @@ def _source(data: Path, videos: bool, skip_unmappable: bool) -> tuple[int, objec
         raise DemoDiffusionError(f"--data {data}: neither a dataset folder (manifest.json, docs/dataset.md) nor stored "
                                  "rollouts (DATA/rollouts/<id>/rollout.mcap, ROLLOUTS/<id>/rollout.mcap or "
                                  "<id>/rollout.mcap)")
+    from tqdm import tqdm
+
     folders, demos = found
     episodes, skipped = {}, []
-    for folder in folders:
+    for folder in tqdm(folders, desc="check rollouts", unit="rollout", file=sys.stderr, leave=False):
         try:
             episodes[folder] = rollout_episode(folder, demos, videos=False)
         except Unmappable as exc:

@@ -145,3 +145,15 @@ def test_rollouts_that_cannot_map_are_refused_by_name(stored_rollouts: StoredRol
 
     assert main(["export", "lerobot", "--data", str(tmp_path / "lr"), "--out", str(tmp_path / "lr4")]) == 2
     assert "neither a dataset folder" in capsys.readouterr().err
+
+
+def test_a_log_that_records_its_layout_is_replayed_in_it(tmp_path: Path) -> None:
+    from app.commands.lerobot_rollouts import Unmappable, _scene
+    from demodiffusion_core.logs.rollout_log import RolloutMetadata
+
+    layout = {"objects": [{"name": "laptop", "pos": [0.5, 0.0, 0.0], "yaw": 0.1}], "params": {}}
+    meta = RolloutMetadata("kinematic", 0.0, 0, "close_laptop", "demo-000000000000",
+                           extra=(("layout", json.dumps(layout)),))
+    assert _scene(meta, tmp_path / "demos", "rollout x") == (layout, "")  # no demo needed
+    with pytest.raises(Unmappable, match="its demo demo-000000000000 is not in"):
+        _scene(RolloutMetadata("kinematic", 0.0, 0, "close_laptop", "demo-000000000000"), tmp_path / "demos", "x")
