@@ -31,7 +31,7 @@ def stored_rollouts(tmp_path_factory: pytest.TempPathFactory) -> StoredRollouts:
     from server.service import ServiceConfig, StudioService
 
     data = tmp_path_factory.mktemp("studio") / "data"
-    service = StudioService(ServiceConfig(data_dir=data, seed_examples=False), policy=None)
+    service = StudioService(ServiceConfig(data_dir=data, seed_examples=False, prefetch_previews=False), policy=None)
     service.start()
     rollouts, demos = {}, {}
     try:
