@@ -3,17 +3,23 @@
 Every variant is trained with the same budget on the same small dataset of the eight
 paper tasks' expert episodes (480 episodes, "train" stream, seed 0), then measured by
 `bench fidelity`'s measurement on the same held-out expert episodes (the "eval" stream
-from seed 900000 on). Only one field of the policy config differs from the row above
-it, so each row measures one lever:
+from seed 900000 on). The first three rows differ in the normalization only, and each
+row after "std" differs from "std" in one field, so each row measures one lever:
 
     minmax     min-max action normalization (the old recipe)
     quantile   1st..99th percentile normalization (openpi's pi0-FAST / pi0.5 choice)
     std        z-score normalization (openpi's pi0 choice): the new default
     std-x0     z-score, the network predicting the clean chunk instead of the noise
+    std-position  z-score, the network modelling each chunk as joint displacements
+               from its start (`action_representation: position`); sample/refine
+               still return velocity chunks, so the measurement is unchanged
+    std-h16    z-score with horizon 16 (the executor still runs 8 open-loop, and
+               the deviation is measured after those 8)
 
 Training length is measured on the bundled prior's own run instead (its EMA weights
-every 1500 steps; README "Refinement fidelity"). About 15 minutes a variant on one
-core: `demodiffusion bench levers --json` (or `make levers`) takes about an hour.
+every 1500 steps; README "Refinement fidelity"). About 7-15 minutes a variant on one
+core: `demodiffusion bench levers --json` (or `make levers`) runs all of them;
+`--variants std,std-position` a subset, `--data DIR` an existing dataset folder.
 """
 from __future__ import annotations
 
