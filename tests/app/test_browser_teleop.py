@@ -34,8 +34,9 @@ pytestmark = pytest.mark.slow
 #: Measured: 1.1 mm between the dragged gizmo (moved 119 mm) and the TCP once it caught up.
 TRACKING_TOLERANCE_M = 0.005
 #: Hand mode in real time with the page open: the TCP against the operator's retargeted
-#: wrist at each command's send time. Measured (load average 6): median 5.1 mm, p95
-#: 14.8 mm, max 31.6 mm over the 14 s task (213 of 216 steps engaged, the rest ramping).
+#: wrist at each command's send time. Measured in three runs (load average 1.4-6): median
+#: 5.1-5.3 mm, p95 14.1-14.8 mm, max 24-32 mm over the 14 s task (213-223 steps, engaged
+#: but for up to 3 ramping).
 HAND_TRACKING_MEDIAN_M = 0.015
 HAND_TRACKING_P95_M = 0.035
 #: The drawn skeleton against the operator's true keypoints at its capture time.
