@@ -10,6 +10,7 @@ choice (the `studio` command sets it).
 """
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 import threading
@@ -822,7 +823,8 @@ class StudioService:
                                        task=d.meta["task"], demo_id=request.demo_id, policy_hash=digest,
                                        code_version=self._version or "", horizon=config.horizon,
                                        open_loop=config.open_loop,
-                                       extra=(("robot", request.robot), ("rollout_id", rollout_id)))
+                                       extra=(("robot", request.robot), ("rollout_id", rollout_id))
+                                       + _scene_extra(d))
             from server.world_source import SimWorld
 
             world = None if real else SimWorld(env)  # the simulated objects' poses in the log (a real robot has none)
@@ -1003,6 +1005,13 @@ class StudioService:
 
         self.get_rig(rig_id)
         return load_rig(self.storage.folder("rigs", rig_id) / "rig.json")
+
+def _scene_extra(d: _Derived) -> tuple[tuple[str, str], ...]:
+    """The rollout log's record of the scene it ran in when a scene edit placed it
+    (`extra.layout`; without one the demo's recorded layout is that scene), so that the
+    log is replayed in it (e.g. `export lerobot`)."""
+    return (("layout", json.dumps(d.layout)),) if d.edits.scene else ()
+
 
 def _logged_steps(mcap: Path, fallback: int) -> int:
     """Control steps the (closed) log of a stopped rollout holds, so record and file agree."""

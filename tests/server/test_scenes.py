@@ -4,6 +4,8 @@ its MCAP world, the studio's layout), fitted through the REST route, and given t
 bundled real demo when the examples are made."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -24,7 +26,7 @@ def _laptop(layout: dict) -> dict:
     return next(p for p in layout["objects"] if p["name"] == "laptop")
 
 
-def test_a_placement_is_an_edit_every_use_of_the_demo_builds_the_scene_from(service, real_demo) -> None:
+def test_a_placement_is_an_edit_every_use_of_the_demo_builds_the_scene_from(service, real_demo, tmp_path) -> None:
     from demodiffusion_core.logs.rollout_log import read_rollout_log
     from server.schemas import RolloutRequest
 
@@ -48,6 +50,12 @@ def test_a_placement_is_an_edit_every_use_of_the_demo_builds_the_scene_from(serv
     first = log.object_poses["laptop"][0]
     np.testing.assert_allclose(first[:3, 3], [0.60, 0.05, 0.0], atol=1e-6)
     assert np.degrees(np.arctan2(first[1, 0], first[0, 0])) == pytest.approx(8.0, abs=1e-6)
+    assert json.loads(dict(log.rollout.extra)["layout"]) == data.layout  # the log says which scene it ran in
+    # so an export replays it there (its demo's recorded layout is the nominal one)
+    from app.cli import main
+
+    folder = service.storage.folder("rollouts", rollout_id)
+    assert main(["export", "lerobot", "--data", str(folder), "--out", str(tmp_path / "lerobot")]) == 0
     # back to the demo's own layout
     service.edit_demo(real_demo, DemoEditsPatch(scene={}))
     assert service.demo_data(real_demo).layout == nominal
