@@ -3,7 +3,7 @@
 `EpisodeRecorder.on_step` (the teleop loop's `on_step`) records every control period:
 - the MCAP log, with the rollout schemas (`logs.rollout_log`): /joint_states, /tf,
   /action, /plan (one re-plan per step: the chunk toward the target and, with
-  assist, its refinement), /scene/paths, /result at the end; the "rollout" metadata
+  assist, its refinement, from this step on), /scene/paths, /result at the end; the "rollout" metadata
   record names the method (kinematic, or demodiffusion with assist), k, the task and
   the episode id, and its extras say `source=teleop`, the mode and the robot. It is
   streamed (small chunks flushed every second): a crash leaves a file readable up to
