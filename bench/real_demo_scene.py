@@ -12,6 +12,10 @@ it starts, below 10 deg is closed, above 105 it was pushed open).
 zero tool offset): the demo nudged up by 0 and by the fit's shut-height offset (the
 hand shut the lid that far below the simulated lid's top), refitted, then executed
 kinematically in that fitted scene for tool offsets 0-0.14 m along the approach axis.
+
+`--synthetic N`: the fit against ground truth: N synthetic human demos (default capture
+noise) of laptops shifted (x +-6 cm, y +-8 cm), turned (+-15 deg) and opened (95-112
+deg) at random, each fitted from its captured hand alone; the position and yaw errors.
 """
 from __future__ import annotations
 
@@ -109,13 +113,47 @@ def sweep(offsets=(0.0, 0.04, 0.08, 0.12, 0.14)) -> list[dict]:
     return rows
 
 
+def synthetic_recovery(n: int, seed: int = 7) -> dict:
+    """Placement errors of the fit on `n` synthetic demos of randomly placed laptops."""
+    from demodiffusion_core.sim.human import HumanDemoParams, synthesize_demo
+    from demodiffusion_core.sim.scene_fit import fit_scene
+    from demodiffusion_core.sim.task import Layout, Placement
+    from demodiffusion_core.sim.tasks import make_task
+
+    task, rng, rows = make_task("close_laptop"), np.random.default_rng(seed), []
+    for i in range(n):
+        x, y = 0.52 + rng.uniform(-0.06, 0.06), rng.uniform(-0.08, 0.08)
+        yaw, lid = np.radians(rng.uniform(-15, 15)), np.radians(rng.uniform(95, 112))
+        layout = Layout((Placement("laptop", (x, y, 0.0), yaw),), params=(("lid_angle", lid),))
+        demo = synthesize_demo(task, HumanDemoParams(), np.random.default_rng(100 + i), layout=layout)
+        fit = fit_scene(task.name, demo.hand)
+        (p,) = fit.placements
+        rows.append((1e3 * np.hypot(p.pos[0] - x, p.pos[1] - y), abs(np.degrees(p.yaw - yaw)), fit.rms_mm))
+    a = np.asarray(rows)
+
+    def stats(v: np.ndarray) -> dict:
+        return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+    return {"demos": n, "position_error_mm": stats(a[:, 0]), "yaw_error_deg": stats(a[:, 1]), "rms_mm": stats(a[:, 2])}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--noise-levels", default="0,0.2", help="comma-separated k (0 = kinematic)")
     p.add_argument("--sweep", action="store_true", help="the tool-offset / height side experiment instead")
+    p.add_argument("--synthetic", type=int, metavar="N", help="the fit against N synthetic ground-truth scenes instead")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
+    if args.synthetic:
+        out = synthetic_recovery(args.synthetic)
+        if args.json:
+            print(json.dumps(out))
+            return
+        for key in ("position_error_mm", "yaw_error_deg", "rms_mm"):
+            v = out[key]
+            print(f"{key}: median {v['median']:.2f}, p95 {v['p95']:.2f}, max {v['max']:.2f} ({out['demos']} demos)")
+        return
     if args.sweep:
         rows = sweep()
         if args.json:

@@ -27,7 +27,8 @@ contact that turns less than `MIN_SWEEP_DEG` about the hinge or does not end shu
 
 Measured (tests/sim/test_scene_fit.py): on 40 synthetic demos of laptops shifted and
 turned off the nominal pose, the placement comes back within 8 mm (median; max 23 mm)
-and 0.2 deg (max 1.4 deg) with the default capture noise, 1-2 mm clean.
+and 0.2 deg (max 1.4 deg) with the default capture noise, 1-2 mm clean
+(`python -m bench.real_demo_scene --synthetic 40`).
 
 Units: metres, radians (degrees where a field says so); world = robot base frame.
 """

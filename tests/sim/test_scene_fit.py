@@ -3,9 +3,9 @@ synthetic human closes a laptop placed off its nominal pose (shifted and turned)
 the fit recovers that placement from the captured hand alone.
 
 Tolerances, measured over 40 such scenes (x +-6 cm, y +-8 cm, yaw +-15 deg, lid
-90-112 deg; `HumanDemoParams()`: 5 mm grasp jitter, tracking noise and a glitch burst):
+95-112 deg; `HumanDemoParams()`: 5 mm grasp jitter, tracking noise and a glitch burst):
 position error median 8.4 mm, p95 17.6 mm, max 23.1 mm; yaw error median 0.17 deg,
-max 1.4 deg. A clean capture (`HumanDemoParams().clean()`: no noise, no jitter): 1.2-2.1
+max 1.4 deg (`python -m bench.real_demo_scene --synthetic 40`). A clean capture (`HumanDemoParams().clean()`: no noise, no jitter): 1.2-2.1
 mm and under 0.01 deg (what is left is the chords between the hand's keyframes, 15 deg
 apart, against the arc).
 """
