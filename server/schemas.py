@@ -246,6 +246,9 @@ class Preview(_Model):
         default_factory=list,
         description="(n, T, 3) base-policy (k = 1) TCP paths of this and the next seeds: the policy's prior, "
                     "as far as prefetched (empty until then)")
+    policy_samples_gripper: list[list[float]] = Field(
+        default_factory=list,
+        description="(n, T) closing in [0, 1] of each `policy_samples` path, in the same order")
 
 
 class RigInfo(_Model):

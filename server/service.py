@@ -540,10 +540,10 @@ class StudioService:
         S = policy.config.inference_steps
         version = self._preview_version(demo_id)
         preview, cached = self._preview_level(demo_id, steps_for_noise_level(k, S), seed, version)
-        samples = [p.refined_tcp for s in self._prior_seeds(seed)
-                   if (p := self._previews.get(version + (s, S))) is not None]
+        prior = [p for s in self._prior_seeds(seed) if (p := self._previews.get(version + (s, S))) is not None]
         return preview.model_copy(deep=True, update={"method": method, "noise_level": k, "cached": cached,
-                                                     "policy_samples": samples})
+                                                     "policy_samples": [p.refined_tcp for p in prior],
+                                                     "policy_samples_gripper": [p.refined_gripper for p in prior]})
 
     @staticmethod
     def _prior_seeds(seed: int) -> list[int]:

@@ -10,7 +10,8 @@ What is drawn (node names in brackets; world = robot base frame, metres):
   orange dots [/paths/retargeted_closed];
 - the refined TCP path solid [/paths/refined], gripper-closed segments thicker and
   purple [/paths/refined_closed];
-- a faint cloud of base-policy samples [/paths/policy_samples] (the policy's prior);
+- a faint cloud of base-policy samples [/paths/policy_samples] (the policy's prior),
+  its gripper-closed frames as larger dark-grey dots [/paths/policy_samples_closed];
 - the TCP's current pose [/tcp].
 
 All methods are thread-safe (timeline, preview worker and callbacks draw from their
@@ -54,6 +55,7 @@ EXECUTED_RGB = style.EXECUTED
 EXECUTED_CLOSED_RGB = style.EXECUTED_CLOSED
 HAND_RGB = style.HAND
 PRIOR_RGB = style.PRIOR
+PRIOR_CLOSED_RGB = style.PRIOR_CLOSED
 
 
 def _swatch(rgb: tuple[int, int, int], dot: bool) -> str:
@@ -70,6 +72,7 @@ def legend_html() -> str:
             (_swatch(EXECUTED_RGB, False), "executed path of a rollout (live or replayed)"),
             (_swatch(EXECUTED_CLOSED_RGB, False), "executed, gripper closed (thicker)"),
             (_swatch(PRIOR_RGB, True), "base-policy prior cloud (k = 1, five seeds)"),
+            (_swatch(PRIOR_CLOSED_RGB, True), "prior cloud, gripper closed (larger)"),
             (_swatch(HAND_RGB, True), "human hand at the current frame")]
     body = "".join(f'<div style="font-size:12px;line-height:18px">{s}{t}</div>' for s, t in rows)
     return f'<div id="path-legend" style="padding:2px 8px">{body}</div>'
@@ -162,6 +165,7 @@ class StudioScene:
         self._retargeted = self._points_node("/paths/retargeted", RETARGETED_RGB, 0.008)
         self._retargeted_closed = self._points_node("/paths/retargeted_closed", CLOSED_RGB, 0.014)
         self._prior = self._points_node("/paths/policy_samples", PRIOR_RGB, 0.004)
+        self._prior_closed = self._points_node("/paths/policy_samples_closed", PRIOR_CLOSED_RGB, 0.008)
         self._refined = self._segments_node("/paths/refined", REFINED_RGB, 0.004)
         self._refined_closed = self._segments_node("/paths/refined_closed", REFINED_CLOSED_RGB, 0.009)
 
@@ -272,6 +276,7 @@ class StudioScene:
         refined_tcp: np.ndarray | None = None,
         refined_closing: np.ndarray | None = None,
         policy_samples: list[np.ndarray] | None = None,
+        policy_samples_closing: list[np.ndarray] | None = None,
         *,
         executed: bool = False,
     ) -> None:
@@ -280,7 +285,9 @@ class StudioScene:
         Args:
             retargeted_tcp: (T, 3) metres; retargeted_closing: (T,) in [0, 1].
             refined_tcp: (T', 3) metres; refined_closing: (T',) in [0, 1].
-            policy_samples: (n, 3) paths of base-policy samples (the faint cloud).
+            policy_samples: (T_i, 3) paths of base-policy samples (the faint cloud), metres;
+            policy_samples_closing: their (T_i,) gripper closing in [0, 1] (closed frames
+                drawn larger and darker), or None.
         """
         ret = np.asarray(retargeted_tcp, dtype=np.float32).reshape(-1, 3)
         ret_closed = np.asarray(retargeted_closing, dtype=np.float64).reshape(-1) >= CLOSED_AT
@@ -290,17 +297,25 @@ class StudioScene:
             if refined_tcp is not None:
                 self._draw_refined(refined_tcp, refined_closing, executed=executed)
             if policy_samples is not None:
-                samples = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
-                self._set_points(self._prior, np.concatenate(samples) if samples else np.zeros((0, 3)))
+                self._draw_prior(policy_samples, policy_samples_closing)
 
     def show_refined(self, refined_tcp: np.ndarray, refined_closing: np.ndarray | None,
-                     policy_samples: list[np.ndarray] | None = None) -> None:
+                     policy_samples: list[np.ndarray] | None = None,
+                     policy_samples_closing: list[np.ndarray] | None = None) -> None:
         """Redraw only the refined path (and the prior cloud): what the s*/S slider changes."""
         with self._lock, self._server.atomic():
             self._draw_refined(refined_tcp, refined_closing)
             if policy_samples is not None:
-                samples = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
-                self._set_points(self._prior, np.concatenate(samples) if samples else np.zeros((0, 3)))
+                self._draw_prior(policy_samples, policy_samples_closing)
+
+    def _draw_prior(self, policy_samples: list[np.ndarray], closing: list[np.ndarray] | None) -> None:
+        """The prior cloud: every sample's (T_i, 3) points, its closed frames (closing >=
+        CLOSED_AT, when given) also drawn larger and darker."""
+        paths = [np.asarray(s, dtype=np.float32).reshape(-1, 3) for s in policy_samples]
+        self._set_points(self._prior, np.concatenate(paths) if paths else np.zeros((0, 3)))
+        closed = [p[np.asarray(c, dtype=np.float64).reshape(-1)[:len(p)] >= CLOSED_AT]
+                  for p, c in zip(paths, closing or [])]
+        self._set_points(self._prior_closed, np.concatenate(closed) if closed else np.zeros((0, 3)))
 
     def _draw_refined(self, refined_tcp: np.ndarray, refined_closing: np.ndarray | None, *,
                       executed: bool = False) -> None:
@@ -360,6 +375,7 @@ class StudioScene:
             self._refined.visible = False
             self._refined_closed.visible = False
             self._prior.visible = False
+            self._prior_closed.visible = False
             self.refined_points = np.zeros((0, 2, 3), np.float32)
 
     # ------------------------------------------------------------------ the timeline

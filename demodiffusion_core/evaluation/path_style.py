@@ -7,7 +7,7 @@ entities. Each path set has a colour and a gripper-closed style:
 | retargeted (the demo, k = 0) | blue dots / dotted line | larger orange dots |
 | refined preview (one k, one seed) | red-orange solid line | thicker purple stretches |
 | executed (a rollout) | near-black solid line | thicker teal stretches |
-| base-policy prior cloud (k = 1) | small grey dots | (not marked: its gripper is not kept) |
+| base-policy prior cloud (k = 1) | small grey dots | larger dark-grey dots |
 
 Colours are 8-bit RGB; `unit` converts them for matplotlib and Foxglove.
 """
@@ -22,6 +22,7 @@ REFINED_CLOSED: RGB = (140, 30, 160)
 EXECUTED: RGB = (30, 30, 30)
 EXECUTED_CLOSED: RGB = (0, 150, 140)
 PRIOR: RGB = (150, 150, 150)
+PRIOR_CLOSED: RGB = (70, 70, 70)
 HAND: RGB = (250, 200, 160)
 
 

@@ -249,3 +249,25 @@ def test_recording_from_cameras_without_cameras_says_so(studio, monkeypatch) -> 
     click(event)
     assert "no cameras found" in viewer.errors[-1]
     assert not viewer.demo.record_cameras.disabled  # the UI stays usable
+
+
+def test_prior_cloud_marks_its_gripper_closed_frames(studio) -> None:
+    """The prior cloud has the gripper-closed style of the other paths (issue 13): its
+    closed frames (closing >= 0.5) are drawn again, larger and darker; the legend says so."""
+    from app.studio.scene import PRIOR_CLOSED_RGB, legend_html
+
+    viewer, service, demo_id = studio
+    a = np.column_stack([np.linspace(0.3, 0.5, 6), np.zeros(6), np.full(6, 0.2)])
+    b = a + [0.0, 0.1, 0.0]
+    closing_a, closing_b = np.array([0, 0, 0.6, 1, 1, 0.2]), np.zeros(6)
+    viewer.scene.show_refined(a, np.zeros(6), [a, b], [closing_a, closing_b])
+    np.testing.assert_allclose(viewer.scene._prior_closed.points, a[2:5], atol=1e-6)
+    assert viewer.scene._prior_closed.visible and len(viewer.scene._prior.points) == 12
+    viewer.scene.show_refined(a, np.zeros(6), [a, b], [closing_b, closing_b])
+    assert not viewer.scene._prior_closed.visible  # nothing closed: nothing marked
+    assert "prior cloud, gripper closed" in legend_html() and f"rgb{PRIOR_CLOSED_RGB}" in legend_html()
+    # the service sends each sample's gripper with its path
+    preview = service.preview(demo_id, method="demodiffusion", noise_level=0.2, seed=0)
+    assert len(preview.policy_samples_gripper) == len(preview.policy_samples)
+    for path, closing in zip(preview.policy_samples, preview.policy_samples_gripper):
+        assert len(closing) == len(path)

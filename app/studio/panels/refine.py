@@ -158,7 +158,9 @@ class RefinePanel:
         preview = self.ctx.service.preview(r.demo_id, method=r.method, noise_level=r.noise_level, seed=r.seed)
         computed = time.perf_counter()
         samples = [np.asarray(s, dtype=np.float64) for s in preview.policy_samples]
-        self.ctx.scene.show_refined(np.asarray(preview.refined_tcp), np.asarray(preview.refined_gripper), samples)
+        closing = [np.asarray(c, dtype=np.float64) for c in preview.policy_samples_gripper]
+        self.ctx.scene.show_refined(np.asarray(preview.refined_tcp), np.asarray(preview.refined_gripper), samples,
+                                    closing)
         done = time.perf_counter()
         stats = self.ctx.stats
         stats.preview.record(computed - start)
