@@ -21,7 +21,7 @@ def test_the_legend_shows_every_path_colour_once() -> None:
     colours = re.findall(r"background:rgb\((\d+), (\d+), (\d+)\)", html)
     drawn = {tuple(int(c) for c in rgb) for rgb in colours}
     expected = {style.RETARGETED, style.RETARGETED_CLOSED, style.REFINED, style.REFINED_CLOSED, style.EXECUTED,
-                style.EXECUTED_CLOSED, style.PRIOR, style.HAND}
+                style.EXECUTED_CLOSED, style.PRIOR, style.PRIOR_CLOSED, style.HAND}
     assert drawn == expected and len(colours) == len(expected)
     for words in ("retargeted", "refined preview", "executed", "prior", "gripper closed"):
         assert words in html
