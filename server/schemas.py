@@ -34,6 +34,17 @@ def _check_nudge(v: tuple[float, float, float]) -> tuple[float, float, float]:
     return v
 
 
+#: Largest accepted component of a tool offset edit, metres (a gripper's TCP sits 0-25 cm from the wrist).
+MAX_TOOL_OFFSET_M = 0.3
+
+
+def _check_tool_offset(v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+    if v is not None and any(not (-MAX_TOOL_OFFSET_M <= x <= MAX_TOOL_OFFSET_M) for x in v):  # also rejects NaN
+        raise ValueError(f"tool_offset: {v}, expected each component within [-{MAX_TOOL_OFFSET_M:g}, "
+                         f"{MAX_TOOL_OFFSET_M:g}] metres (the TCP's offset from the wrist along the tool axes)")
+    return v
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -111,6 +122,9 @@ class DemoEdits(_Model):
         that lets the scene settle or aligns the demo to a slower start).
     nudge: (3,) metres added to every keypoint (moves the demo onto the scene).
     smoothing, close_threshold, variant: the retargeting parameters of the same names.
+    tool_offset: (3,) metres from the wrist to the gripper's TCP along the tool axes,
+        replacing the demo's own (`DemoInfo.tool_offset`: zero for an import, the paper's
+        wrist-on-TCP alignment; `PANDA_TOOL_OFFSET` for a simulated demo); None keeps it.
     scene: object name -> its placement in the demo's scene (`server.scenes`): the
         preview, the rollouts and the studio's scene build the task's scene with these
         objects placed so instead of the demo's own layout (the task's nominal one for
@@ -125,12 +139,18 @@ class DemoEdits(_Model):
     smoothing: Literal["none", "ema", "zero-phase"] = "zero-phase"
     close_threshold: float = Field(0.8, ge=0.0, le=1.0)
     variant: Literal["all-fingers", "thumb-index"] = "all-fingers"
+    tool_offset: tuple[float, float, float] | None = None
     scene: dict[str, ObjectPlacement] = Field(default_factory=dict, max_length=32)
 
     @field_validator("nudge")
     @classmethod
     def _nudge_in_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
         return _check_nudge(v)
+
+    @field_validator("tool_offset")
+    @classmethod
+    def _tool_offset_in_range(cls, v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        return _check_tool_offset(v)
 
 
 class DemoEditsPatch(_Model):
@@ -143,6 +163,7 @@ class DemoEditsPatch(_Model):
     smoothing: Literal["none", "ema", "zero-phase"] | None = None
     close_threshold: float | None = Field(None, ge=0.0, le=1.0)
     variant: Literal["all-fingers", "thumb-index"] | None = None
+    tool_offset: tuple[float, float, float] | None = None
     scene: dict[str, ObjectPlacement] | None = Field(None, max_length=32, description=(
         "replaces the whole scene placement; {} goes back to the demo's own layout"))
 
@@ -150,6 +171,11 @@ class DemoEditsPatch(_Model):
     @classmethod
     def _nudge_in_range(cls, v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
         return None if v is None else _check_nudge(v)
+
+    @field_validator("tool_offset")
+    @classmethod
+    def _tool_offset_in_range(cls, v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        return _check_tool_offset(v)
 
     def apply(self, edits: DemoEdits) -> DemoEdits:
         return DemoEdits.model_validate(edits.model_dump() | self.model_dump(exclude_none=True))
@@ -165,6 +191,8 @@ class DemoInfo(_Model):
     rate_hz: float
     duration_s: float
     edits: DemoEdits
+    tool_offset: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="(3,) metres: the tool offset the demo is retargeted with (its edit, else its own)")
     created_at: str
     summary: dict[str, Any] = Field(default_factory=dict, description="RobotDemo.summary() of the edited demo")
     warnings: list[str] = Field(default_factory=list, description=(

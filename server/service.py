@@ -680,8 +680,9 @@ class StudioService:
 
     @staticmethod
     def _retarget_params(meta: dict, edits: DemoEdits) -> RetargetParams:
+        offset = meta["tool_offset"] if edits.tool_offset is None else edits.tool_offset
         return RetargetParams(variant=edits.variant, close_threshold=edits.close_threshold, smoothing=edits.smoothing,
-                              tool_offset=tuple(meta["tool_offset"]))
+                              tool_offset=tuple(offset))
 
     def _derive(self, demo_id: str, edits: DemoEdits) -> _Derived:
         """The demo with `edits` applied, retargeted (cached per demo and edits)."""
@@ -709,6 +710,7 @@ class StudioService:
         return DemoInfo(id=demo_id, name=d.meta["name"], task=d.meta["task"], prompt=d.meta["prompt"],
                         source=d.meta["source"], frames=r.num_frames, rate_hz=r.rate_hz,
                         duration_s=float(r.timestamps[-1] - r.timestamps[0]), edits=d.edits, created_at=created_at,
+                        tool_offset=self._retarget_params(d.meta, d.edits).tool_offset,
                         summary=d.robot_demo.summary(),
                         warnings=[f.message for f in check_demo(d.hand, d.robot_demo.ik.reachable)])
 

@@ -23,6 +23,7 @@ from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.hand.io import load_release_npy
 from demodiffusion_core.robot.model import PandaModel
 from demodiffusion_core.sim.scene import CAPTURE_CAMERAS
+from demodiffusion_core.types import RetargetParams
 from server.schemas import RolloutRequest
 from tests.app.studio_support import studio_service
 
@@ -193,10 +194,13 @@ def test_edits_and_delete_from_the_panels(studio, real_demo_path) -> None:
     refine = viewer.refine
     refine.trim_start.value, refine.trim_end.value = 10, 20
     refine.nudge.value = (0.0, 0.0, 0.02)
+    assert refine.tool_offset.value == (0.0, 0.0, 0.0)  # an import's own: the wrist on the TCP
+    refine.tool_offset.value = (0.0, 0.0, 0.1)
     refine._apply_edits(SimpleNamespace(client=None))
     assert viewer.scene.track.num_frames == 282 - 30
     assert service.get_demo(other.id).edits.trim_start == 10
-    reference = retarget_to_robot(service.demo_data(other.id).hand).retargeted
+    assert service.get_demo(other.id).tool_offset == (0.0, 0.0, 0.1)
+    reference = retarget_to_robot(service.demo_data(other.id).hand, RetargetParams(tool_offset=(0.0, 0.0, 0.1))).retargeted
     np.testing.assert_allclose(viewer.scene.track.tcp, reference.tcp_poses[:, :3, 3], atol=1e-9)
     viewer.demo._delete(SimpleNamespace(client=None))
     assert other.id not in {d.id for d in service.list_demos()}

@@ -1,5 +1,5 @@
 """Refine panel: the s*/S noise level, the method, the seed, and the demo's edits
-(variant, closing threshold, trim, nudge, smoothing).
+(variant, closing threshold, trim, nudge, smoothing, tool offset).
 
 Moving the s*/S slider redraws the refined path live. The slider's callback only
 queues a `PreviewRequest` (it returns at once); a `LatestWins` worker computes the
@@ -80,6 +80,8 @@ class RefinePanel:
                 self.trim_end = gui.add_number("Trim end (frames)", 0, min=0, step=1)
                 self.time_offset = gui.add_number("Hold at start (s)", 0.0, min=0.0, max=30.0, step=0.1)
                 self.nudge = gui.add_vector3("Nudge (m)", (0.0, 0.0, 0.0), min=(-1, -1, -1), max=(1, 1, 1), step=0.005)
+                self.tool_offset = gui.add_vector3("Tool offset (m)", (0.0, 0.0, 0.0), min=(-0.3, -0.3, -0.3),
+                                                   max=(0.3, 0.3, 0.3), step=0.005)
                 self.apply = gui.add_button("Apply edits", icon=viser.Icon.CHECK)
         self.worker: LatestWins[PreviewRequest] = LatestWins(
             self._compute_and_draw, self._preview_failed, debounce_s=debounce_s,
@@ -127,6 +129,7 @@ class RefinePanel:
         self.trim_end.value = int(edits.trim_end)
         self.time_offset.value = float(edits.time_offset_s)
         self.nudge.value = tuple(float(v) for v in edits.nudge)
+        self.tool_offset.value = tuple(float(v) for v in data.info.tool_offset)
         request = self.request()
         if request is not None:
             self.worker.submit(dataclasses.replace(request, auto=True))
@@ -141,6 +144,7 @@ class RefinePanel:
             smoothing=self.smoothing.value, close_threshold=float(self.close_threshold.value),
             variant=self.variant.value,
             scene=self.ctx.service.get_demo(demo_id).edits.scene,  # the Scene folder's placement stays
+            tool_offset=tuple(float(v) for v in self.tool_offset.value),
         )
         info = self.ctx.service.edit_demo(demo_id, edits)
         show_demo(self.ctx, demo_id)
