@@ -221,7 +221,9 @@ def test_legend_upload_verdict_and_deselection_in_the_browser(browser_studio, tm
     driver.execute_script(DISMISS_NOTIFICATIONS_JS)
     legend = wait_for(lambda: driver.find_elements(By.ID, "path-legend"), 30, "the legend")[0]
     assert "refined preview" in legend.get_attribute("textContent")
-    assert len(legend.find_elements(By.CSS_SELECTOR, "span")) == 8
+    from app.studio.scene import legend_html
+
+    assert len(legend.find_elements(By.CSS_SELECTOR, "span")) == legend_html().count("<span") == 9  # one swatch a row
 
     # a refused upload, twice with the same file
     bad = tmp_path / "millimetres.npy"
