@@ -432,15 +432,17 @@ class StudioScene:
                 self._teleop_hand = (self._points_node("/teleop/hand/keypoints", HAND_RGB, 0.012),
                                      self._segments_node("/teleop/hand/bones", HAND_RGB, 0.005))
             kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 3)
-            points, bones = self._teleop_hand
-            self._set_points(points, kp)
-            self._set_segments(bones, np.array([[kp[a], kp[b]] for a, b in HAND_BONES]))
+            self._draw_skeleton(*self._teleop_hand, kp)
             self.teleop_hand_shown = kp[np.isfinite(kp).all(axis=1)]
 
     def _draw_hand(self, keypoints: np.ndarray | None) -> None:
         if keypoints is None or not np.isfinite(keypoints).any():
             self._hand_points.visible = self._hand_bones.visible = False
             return
-        bones = np.array([[keypoints[a], keypoints[b]] for a, b in HAND_BONES])
-        self._set_points(self._hand_points, keypoints)
-        self._set_segments(self._hand_bones, bones)
+        self._draw_skeleton(self._hand_points, self._hand_bones, keypoints)
+
+    def _draw_skeleton(self, points: viser.PointCloudHandle, bones: viser.LineSegmentsHandle,
+                       keypoints: np.ndarray) -> None:
+        """A hand's (21, 3) keypoints (metres; NaN ones not drawn) and its HAND_BONES."""
+        self._set_points(points, keypoints)
+        self._set_segments(bones, np.array([[keypoints[a], keypoints[b]] for a, b in HAND_BONES]))
