@@ -28,21 +28,24 @@ DEFAULT_NOISE_LEVEL = 0.4
 DemoSource = Literal["release-npy", "npz", "simulated", "videos", "cameras"]
 
 
-def _check_nudge(v: tuple[float, float, float]) -> tuple[float, float, float]:
-    if any(not (-1.0 <= x <= 1.0) for x in v):  # also rejects NaN
-        raise ValueError(f"nudge: {v}, expected each component within [-1, 1] metres")
-    return v
-
-
 #: Largest accepted component of a tool offset edit, metres (a gripper's TCP sits 0-25 cm from the wrist).
 MAX_TOOL_OFFSET_M = 0.3
 
 
-def _check_tool_offset(v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
-    if v is not None and any(not (-MAX_TOOL_OFFSET_M <= x <= MAX_TOOL_OFFSET_M) for x in v):  # also rejects NaN
-        raise ValueError(f"tool_offset: {v}, expected each component within [-{MAX_TOOL_OFFSET_M:g}, "
-                         f"{MAX_TOOL_OFFSET_M:g}] metres (the TCP's offset from the wrist along the tool axes)")
+def _check_metres(name: str, v: tuple[float, float, float] | None, bound: float,
+                  meaning: str = "") -> tuple[float, float, float] | None:
+    """v unchanged when None or every component is within [-bound, bound] metres (NaN fails)."""
+    if v is not None and any(not (-bound <= x <= bound) for x in v):
+        raise ValueError(f"{name}: {v}, expected each component within [-{bound:g}, {bound:g}] metres{meaning}")
     return v
+
+
+def _check_nudge(v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+    return _check_metres("nudge", v, 1.0)
+
+
+def _check_tool_offset(v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+    return _check_metres("tool_offset", v, MAX_TOOL_OFFSET_M, " (the TCP's offset from the wrist along the tool axes)")
 
 
 class _Model(BaseModel):
@@ -170,7 +173,7 @@ class DemoEditsPatch(_Model):
     @field_validator("nudge")
     @classmethod
     def _nudge_in_range(cls, v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
-        return None if v is None else _check_nudge(v)
+        return _check_nudge(v)
 
     @field_validator("tool_offset")
     @classmethod
