@@ -117,6 +117,10 @@ class DatasetConfig:
             `seed` (which scenes).
         ray_address: run the episodes as Ray tasks: "local" (a local Ray of `workers`
             CPUs) or a cluster's address; None: the process pool. Same seeds, same data.
+        start_spread: where each episode's arm starts: 0 the ready posture (the
+            recipe of the priors before this field); 1 (default) a posture drawn from
+            the episode's seed in `sim.start_pose.StartRegion`, so the prior has seen
+            the arm start where a person's demo puts it.
     """
 
     episodes: int
@@ -131,6 +135,7 @@ class DatasetConfig:
     variants_per_skill: int = 8
     family_seed: int = 0
     ray_address: str | None = None
+    start_spread: float = 1.0
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -152,6 +157,8 @@ class DatasetConfig:
             raise ValidationError(f"noise_fraction: {self.noise_fraction}, expected a value in [0, 1]")
         if not self.noise_std >= 0.0:
             raise ValidationError(f"noise_std: {self.noise_std}, expected a non-negative value in rad/s")
+        if not self.start_spread >= 0.0:
+            raise ValidationError(f"start_spread: {self.start_spread}, expected a scale >= 0 (0: the ready posture)")
         object.__setattr__(self, "tasks", tuple(self.tasks))
 
 
@@ -196,7 +203,7 @@ def plan_jobs(config: DatasetConfig, tasks: list[Task]) -> list[EpisodeJob]:
     return [
         EpisodeJob(task=tasks[j % len(tasks)], seed=int(config.seed) + j // len(tasks), spread=config.spread,
                    distractors=int(distractors[j]), action_noise_std=config.noise_std if noisy[j] else 0.0,
-                   stream="train")
+                   stream="train", start_spread=config.start_spread)
         for j in range(config.episodes)
     ]
 

@@ -182,6 +182,7 @@ def run_expert_episode(
     stream: str = "eval",
     solver=None,
     on_step: Callable[[TaskEnv], None] | None = None,
+    start_spread: float = 0.0,
 ) -> ExpertEpisode:
     """Run the task's scripted expert once, in the layout of `(task, stream, seed)`.
 
@@ -196,6 +197,8 @@ def run_expert_episode(
         stream: random stream, one of `STREAMS` ("eval" by default).
         solver: IK solver to reuse (default: one per process).
         on_step: called as `on_step(env)` after the reset and after every step.
+        start_spread: where the arm starts: 0 the ready posture; > 0 a posture drawn
+            from the episode's seed in `sim.start_pose.StartRegion` scaled by this.
 
     Returns:
         The episode's arrays and success.
@@ -206,11 +209,15 @@ def run_expert_episode(
         raise ValidationError(f"distractors: {distractors!r}, expected a non-negative integer")
     if not spread > 0.0:
         raise ValidationError(f"spread: {spread}, expected a positive scale")
+    if not start_spread >= 0.0:
+        raise ValidationError(f"start_spread: {start_spread}, expected a scale >= 0 (0: the ready posture)")
     from demodiffusion_core.sim.expert import run_plan
+    from demodiffusion_core.sim.start_pose import sample_start_q
 
     task = _resolve(task)
     start = time.perf_counter()
-    layout_seq, noise_seq = episode_seed_sequence(task.name, seed, stream).spawn(2)
+    # The third child draws the start: the first two are unchanged by it (same layout, same noise).
+    layout_seq, noise_seq, start_seq = episode_seed_sequence(task.name, seed, stream).spawn(3)
     layout = task.sample_layout(np.random.default_rng(layout_seq), spread=spread, distractors=int(distractors))
     noise_rng = np.random.default_rng(noise_seq)
     noises: list[np.ndarray] = []
@@ -220,12 +227,14 @@ def run_expert_episode(
         noises.append(n)
         return n
 
+    solver = solver or _process_solver()
+    start_q = sample_start_q(solver, np.random.default_rng(start_seq), start_spread) if start_spread > 0 else None
     env = _ObservedTaskEnv(task, layout, on_step=on_step)
     try:
-        env.reset()
+        env.reset(start_q)
         if on_step is not None:
             on_step(env)
-        record = run_plan(env, task.expert_plan(env), solver or _process_solver(),
+        record = run_plan(env, task.expert_plan(env), solver,
                           action_noise=noise if action_noise_std > 0 else None)
         rate = env.robot.config.control_hz
     finally:
@@ -264,6 +273,7 @@ class EpisodeJob:
     distractors: int = 2
     action_noise_std: float = 0.0
     stream: str = "eval"
+    start_spread: float = 0.0
 
 
 def run_job(job: EpisodeJob) -> ExpertEpisode:
@@ -276,7 +286,8 @@ def run_job(job: EpisodeJob) -> ExpertEpisode:
     task = _resolve(job.task)
     try:
         return run_expert_episode(task, job.seed, spread=job.spread, distractors=job.distractors,
-                                  action_noise_std=job.action_noise_std, stream=job.stream)
+                                  action_noise_std=job.action_noise_std, stream=job.stream,
+                                  start_spread=job.start_spread)
     except Exception as exc:  # noqa: BLE001 - reported per episode, see the docstring
         return _failed_episode(job, task, f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
 
