@@ -4,7 +4,8 @@ A policy trained only on episodes that start at the ready posture has never seen
 arm anywhere else before the task begins, and DemoDiffusion starts the robot at the IK
 of a demonstration's first retargeted pose. Measured on the eight paper tasks' person-
 like demos (`docs/human-model.md`): that pose lies 11-12 cm from the ready TCP, mostly
-below it (z -9 to -12 cm), with joint 7 from -0.9 to +2.6 rad against the ready 0.79;
+below it (z -9 to -12 cm), turned 30-165 degrees from it, with joint 7 at 0.1-0.3 or
+2.5-2.9 rad (its limit is 2.90) against the ready 0.79 and joint 4 at -2.84 to -2.92;
 the real release demo's first pose is 9 cm from it. A prior trained on the paper tasks
 themselves succeeded in 0 of 24 base-policy episodes from those starts and in 50-83 %
 of the same scenes from the ready posture (README "Results", "Start states").
