@@ -10,7 +10,7 @@ OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
 
-.PHONY: install studio demo test bench policy policy-tasktrained levers results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-tasktrained policy-tasktrained-ready levers results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -59,35 +59,63 @@ bench: install
 	$(VENV)/bin/demodiffusion bench remote_policy
 
 # Reproduce the bundled policy from scratch: the generalist skill family's dataset (2000
-# episodes, no paper task; about 10 minutes on 2 cores), then training (6000 steps, one
-# torch thread: about 31 minutes). Resumable: run it again after a stop.
-DATASET := recordings/sim-dataset
+# episodes, no paper task, each arm starting at a posture drawn around the ready one:
+# --start-spread 1, the default; about 4 minutes on 2 cores), then training (6000 steps,
+# one torch thread: about 25 minutes). Resumable: run it again after a stop. The folder
+# name carries the recipe, so data of the earlier ready-start recipe is never reused.
+DATASET := recordings/sim-dataset-start
 policy: install
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
 	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) --out demodiffusion_core/data/policy-default.ckpt \
 		--threads 1 --loss-plot docs/policy-loss.png --resume
 
 # The ablation prior "trained on the evaluation tasks": the same recipe on the eight paper
-# tasks' expert data (README "Results"; not bundled).
-TASK_DATASET := recordings/sim-dataset-paper
+# tasks' expert data (README "Results"; not bundled). policy-tasktrained-ready is the same
+# with every arm starting at the ready posture (the recipe before docs/protocol.md's
+# amendment 1); the previous bundled generalist, of that recipe too, comes from git.
+TASK_DATASET := recordings/sim-dataset-paper-start
+TASK_DATASET_READY := recordings/sim-dataset-paper
+PRIOR_READY := recordings/policy-generalist-ready.ckpt
 policy-tasktrained: install
 	test -f $(TASK_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper --episodes 2000 \
 		--seed 0 --out $(TASK_DATASET)
 	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET) --out recordings/policy-tasktrained.ckpt \
 		--threads 1 --resume
 
+policy-tasktrained-ready: install
+	test -f $(TASK_DATASET_READY)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper \
+		--episodes 2000 --seed 0 --start-spread 0 --out $(TASK_DATASET_READY)
+	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET_READY) \
+		--out recordings/policy-tasktrained-ready.ckpt --threads 1 --resume
+
+$(PRIOR_READY):
+	@mkdir -p recordings
+	git show de984cc:demodiffusion_core/data/policy-default.ckpt > $@
+
 # The refinement-fidelity levers, one at a time (about an hour on 2 cores).
 levers: install
 	$(VENV)/bin/demodiffusion bench levers
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md (about 45 minutes on 2 cores, plus about 5 per robustness condition, plus
-# about 45 for the ablation prior: its dataset, training and evaluation);
-# each results file records the commit it came from.
-results: install
+# docs/protocol.md and its amendment 1 (about 3 hours on 2 cores with the two ablation
+# priors' datasets and trainings); each results file records the commit it came from.
+# The protocol's first run and its ablation used the ready-start priors: they are rebuilt
+# from git (PRIOR_READY) and by policy-tasktrained-ready.
+EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
+results: install $(PRIOR_READY)
 	$(VENV)/bin/demodiffusion bench fidelity --json > docs/results/fidelity-generalist.json
-	$(VENV)/bin/demodiffusion eval --tasks all --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
-		--episodes 8 --seeds 2 --seed 31000 --out docs/results/protocol --plot docs/results/success-vs-k.png
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
+		> docs/results/fidelity-generalist-ready.json
+	# The protocol's run (ready-start generalist) and amendment 1's (a): the bundled start-spread prior, same seeds.
+	$(EVAL) --checkpoint $(PRIOR_READY) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
+		--seed 31000 --out docs/results/protocol --plot docs/results/success-vs-k.png
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 --seed 31000 \
+		--out docs/results/protocol-start --plot docs/results/success-vs-k-start.png
+	# (b) fresh seeds, nobody looked at them: the bundled prior, and the previous generalist beside it.
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-start
+	$(EVAL) --checkpoint $(PRIOR_READY) --methods policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 \
+		--out docs/results/fresh-previous
+	# Table III (robustness) with the bundled prior.
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/demo-scene
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
@@ -96,13 +124,23 @@ results: install
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --variant thumb-index --out docs/results/thumb-index
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
 		--plot docs/results/rollouts-close_laptop.png --json > docs/results/rollouts-close_laptop.json
-	$(MAKE) policy-tasktrained
-	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained.ckpt --json \
+	# The ablation: priors trained on the evaluation tasks, ready-start (protocol seeds) and start-spread (fresh seeds).
+	$(MAKE) policy-tasktrained-ready
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
 		> docs/results/fidelity-tasktrained.json
-	$(VENV)/bin/demodiffusion eval --tasks all --checkpoint recordings/policy-tasktrained.ckpt --methods policy,demodiffusion \
-		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/ablation-tasktrained
+	$(EVAL) --checkpoint recordings/policy-tasktrained-ready.ckpt --methods policy,demodiffusion \
+		--noise-levels 0.2,0.4 --seed 31000 --out docs/results/ablation-tasktrained
 	$(PY) -m bench.compare_results docs/results/ablation-tasktrained docs/results/protocol \
 		> docs/results/ablation-tasktrained/paired.json
+	$(MAKE) policy-tasktrained
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained.ckpt --json \
+		> docs/results/fidelity-tasktrained-start.json
+	$(EVAL) --checkpoint recordings/policy-tasktrained.ckpt --methods policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 61000 --out docs/results/fresh-tasktrained
+	$(PY) -m bench.compare_results docs/results/fresh-tasktrained docs/results/fresh-start \
+		> docs/results/fresh-tasktrained/paired.json
+	$(PY) -m bench.compare_results docs/results/fresh-previous docs/results/fresh-start \
+		> docs/results/fresh-previous/paired.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
