@@ -7,8 +7,9 @@ At each re-plan, at demo frame t:
    k = 0 is kinematic retargeting, k = 1 the base policy, in between DemoDiffusion;
 3. the first `open_loop` actions are executed, the gripper binarized as the paper
    does (closed when the command is at least 0.5).
-The robot starts at the IK of the first retargeted pose; the episode lasts as long as
-the demo. Every re-plan is recorded for replay and plots.
+The robot starts at the IK of the first retargeted pose (or at `start_q`, for
+diagnostics); the episode lasts as long as the demo. Every re-plan is recorded for
+replay and plots.
 """
 from __future__ import annotations
 
@@ -119,13 +120,15 @@ def execute(
     solver: IKSolver | None = None,
     on_step: Callable[[EnvObservation], None] | None = None,
     on_replan: Callable[[ReplanRecord], None] | None = None,
+    start_q: np.ndarray | None = None,
 ) -> Episode:
     """Run one closed-loop episode of `config.method` on `env`, following `demo`.
 
     `on_step(obs)` is called after the reset and after every control step (to render,
     log or read extra state while the episode runs); `on_replan(record)` right after
     each re-plan, before its actions run. An exception raised by either (a cancelled
-    job) propagates at once: no further step is taken."""
+    job) propagates at once: no further step is taken. `start_q` (7,) radians: start the
+    arm there instead of at the IK of the demo's first pose (`bench.start_states`)."""
     if config.noise_level > 0 and policy is None:
         raise ValidationError(f"method {config.method} needs a policy")
     if policy is not None and policy.config.horizon != config.horizon:
@@ -136,7 +139,7 @@ def execute(
     closing = demo.retargeted.gripper_closing
     T = len(poses)
     generator = torch.Generator().manual_seed(config.seed)
-    obs = env.reset(demo.ik.joints.q[0])
+    obs = env.reset(demo.ik.joints.q[0] if start_q is None else start_q)
     if on_step is not None:
         on_step(obs)
     n_obs = policy.config.n_obs_steps if policy is not None else 1

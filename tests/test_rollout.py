@@ -7,6 +7,7 @@ import pytest
 from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.robot.ik import IKSolver
+from demodiffusion_core.robot.model import HOME_Q
 from demodiffusion_core.rollout import ExecutorConfig, execute
 from demodiffusion_core.sim.task import TaskEnv
 from demodiffusion_core.types import RetargetParams
@@ -44,6 +45,21 @@ def test_kinematic_replays_a_clean_demo(bear, solver) -> None:
     assert set(np.unique(r.executed[:, 7])) <= {0.0, 1.0}
     # the robot starts at the IK of the first retargeted pose
     np.testing.assert_allclose(episode.tcp_path[0], demo.retargeted.tcp_poses[0, :3, 3], atol=5e-3)
+
+
+def test_start_q_overrides_where_the_arm_starts(bear, solver) -> None:
+    """Diagnostics (bench.start_states) start the arm elsewhere; the demo still sets the length."""
+    task, human, demo = bear
+    start = HOME_Q + np.array([0.3, 0.1, 0.0, 0.2, 0.0, -0.2, 0.5])  # away from where this demo starts
+    env = TaskEnv(task, human.layout)
+    first: list[np.ndarray] = []
+    episode = execute(env, demo, ExecutorConfig(method="kinematic"), solver=solver,
+                      on_step=lambda obs: first.append(obs.robot.q.copy()) if not first else None, start_q=start)
+    env.close()
+    np.testing.assert_allclose(first[0], start, atol=1e-9)
+    assert not np.allclose(start, demo.ik.joints.q[0], atol=1e-2)
+    np.testing.assert_allclose(episode.tcp_path[0], solver.model.fk(start)[:3, 3], atol=1e-6)
+    assert episode.steps == demo.retargeted.num_frames - 1
 
 
 def test_zero_tool_offset_fails_the_pick(bear, solver) -> None:
