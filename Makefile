@@ -115,6 +115,10 @@ results: install $(PRIOR_READY)
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-start
 	$(EVAL) --checkpoint $(PRIOR_READY) --methods policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 \
 		--out docs/results/fresh-previous
+	# Amendment 2: a second fresh seed set, pooled with the first.
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 71000 --out docs/results/fresh-start-2
+	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
+		> docs/results/fresh-pooled.json
 	# Table III (robustness) with the bundled prior.
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/demo-scene

@@ -7,6 +7,13 @@ protocol run). DemoDiffusion of each run is taken at that run's own paper k rule
 kinematic and DemoDiffusion are the references. Differences are averages over tasks of
 per-task success rates, paired by scene, with the paired bootstrap's 95 % interval
 (`evaluation.stats.bootstrap_difference`).
+
+`python -m bench.compare_results --pool RUN [RUN ...]`: the runs are one method set on
+disjoint scenes (e.g. two fresh seed sets); their episodes are pooled per task, the paper
+k rule is read on the pooled base-policy outcomes (k = 0.2 where it never succeeds, else
+0.4), and DemoDiffusion at that k, kinematic, the base policy and DemoDiffusion at every
+evaluated k are reported with 95 % intervals, with the paired differences from
+kinematic (docs/protocol.md, amendment 2).
 """
 from __future__ import annotations
 
@@ -16,6 +23,41 @@ import json
 from pathlib import Path
 
 from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference
+
+
+def episodes(run: Path, method: str, k: float | None = None) -> dict[str, list[bool]]:
+    """task -> outcomes in eval-seed order of `method` (at noise level k, when given) in `run`."""
+    rows = sorted(csv.DictReader((run / "episodes.csv").open()), key=lambda r: int(r["eval_seed"]))
+    out: dict[str, list[bool]] = {}
+    for r in rows:
+        if r["method"] == method and (k is None or float(r["noise_level"]) == k):
+            out.setdefault(r["task"], []).append(r["success"] == "True")
+    return out
+
+
+def pool(runs: list[Path]) -> dict:
+    """The pooled summary of `runs` (see the module docstring)."""
+    def pooled(method: str, k: float | None = None) -> dict[str, list[bool]]:
+        parts = [episodes(run, method, k) for run in runs]
+        return {t: [o for part in parts for o in part[t]] for t in parts[0]}
+
+    def summary(o: dict[str, list[bool]]) -> dict:
+        return {"success_rate": sum(sum(v) / len(v) for v in o.values()) / len(o), "ci95": list(bootstrap_average(o)),
+                "per_task": {t: sum(v) / len(v) for t, v in o.items()}}
+
+    levels = sorted({float(r["noise_level"]) for run in runs for r in csv.DictReader((run / "episodes.csv").open())
+                     if r["method"] == "demodiffusion"})
+    kinematic, policy = pooled("kinematic", 0.0), pooled("policy", 1.0)
+    by_k = {k: pooled("demodiffusion", k) for k in levels}
+    rule_k = {t: 0.2 if not any(v) else 0.4 for t, v in policy.items()}
+    rule = {t: by_k[rule_k[t]][t] for t in policy}
+    result = {"runs": [str(r) for r in runs], "episodes_per_task": len(next(iter(kinematic.values()))),
+              "kinematic": summary(kinematic), "policy": summary(policy), "rule_k": rule_k,
+              "demodiffusion_rule": summary(rule), "demodiffusion": {str(k): summary(o) for k, o in by_k.items()}}
+    for name, o in [("demodiffusion_rule", rule)] + [(f"demodiffusion_{k}", by_k[k]) for k in levels]:
+        d, lo, hi = bootstrap_difference(o, kinematic)
+        result[f"{name}_minus_kinematic"] = {"difference": d, "ci95": [lo, hi]}
+    return result
 
 
 def outcomes(run: Path, method: str, rule: bool) -> dict[str, list[bool]]:
@@ -43,10 +85,15 @@ def compare(run_a: Path, run_b: Path) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_a", type=Path)
-    p.add_argument("run_b", type=Path)
+    p.add_argument("runs", type=Path, nargs="+", help="RUN_A RUN_B, or with --pool one or more runs")
+    p.add_argument("--pool", action="store_true", help="pool the runs' episodes (disjoint scenes, same methods)")
     args = p.parse_args()
-    print(json.dumps(compare(args.run_a, args.run_b), indent=1))
+    if args.pool:
+        print(json.dumps(pool(args.runs), indent=1))
+        return
+    if len(args.runs) != 2:
+        p.error(f"expected RUN_A RUN_B (2 runs), got {len(args.runs)}; --pool takes any number")
+    print(json.dumps(compare(args.runs[0], args.runs[1]), indent=1))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.compare_results import compare, outcomes
+from bench.compare_results import compare, outcomes, pool
 
 FIELDS = ["task", "method", "noise_level", "seed_group", "eval_seed", "success", "steps", "seconds", "error"]
 
@@ -43,3 +43,23 @@ def test_rule_k_and_scene_pairing(tmp_path: Path) -> None:
     assert r["minus_b_kinematic"]["difference"] == pytest.approx(0.5)
     assert r["minus_b_kinematic"]["ci95"] == pytest.approx([0.5, 0.5])
     assert r["minus_b_demodiffusion_rule"]["difference"] == pytest.approx(0.75 - 0.75)
+
+
+def test_pool_reads_the_rule_on_the_pooled_policy(tmp_path: Path) -> None:
+    """Task t: its base policy succeeds only in the second run, so pooled it takes k = 0.4
+    in both runs' scenes; task u never succeeds alone and takes k = 0.2."""
+    def rows(seed: int, policy_t: bool) -> list[tuple[str, str, float, int, bool]]:
+        return [("t", "kinematic", 0.0, seed, False), ("t", "policy", 1.0, seed, policy_t),
+                ("t", "demodiffusion", 0.2, seed, False), ("t", "demodiffusion", 0.4, seed, True),
+                ("u", "kinematic", 0.0, seed, True), ("u", "policy", 1.0, seed, False),
+                ("u", "demodiffusion", 0.2, seed, True), ("u", "demodiffusion", 0.4, seed, False)]
+    a = _run(tmp_path / "a", {"t": 0.2, "u": 0.2}, rows(10, False))
+    b = _run(tmp_path / "b", {"t": 0.4, "u": 0.2}, rows(20, True))
+    r = pool([a, b])
+    assert r["episodes_per_task"] == 2 and r["rule_k"] == {"t": 0.4, "u": 0.2}
+    assert r["policy"]["per_task"] == {"t": 0.5, "u": 0.0}
+    assert r["demodiffusion_rule"]["per_task"] == {"t": 1.0, "u": 1.0}
+    assert r["kinematic"]["success_rate"] == pytest.approx(0.5)
+    # t: 1 - 0 in both scenes, u: 1 - 1: the difference is 0.5 in every resample.
+    assert r["demodiffusion_rule_minus_kinematic"] == {"difference": pytest.approx(0.5), "ci95": pytest.approx([0.5, 0.5])}
+    assert r["demodiffusion_0.2_minus_kinematic"]["difference"] == pytest.approx(0.0)
