@@ -145,6 +145,16 @@ results: install $(PRIOR_READY)
 		> docs/results/fresh-tasktrained/paired.json
 	$(PY) -m bench.compare_results docs/results/fresh-previous docs/results/fresh-start \
 		> docs/results/fresh-previous/paired.json
+	# Start states and fidelity on the person's chunks, for the four priors.
+	$(PY) -m bench.start_states --json > docs/results/start-states-generalist.json
+	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json > docs/results/start-states-generalist-ready.json
+	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained.ckpt --json \
+		> docs/results/start-states-tasktrained.json
+	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
+		> docs/results/start-states-tasktrained-ready.json
+	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt \
+		--checkpoint $(PRIOR_READY) --checkpoint recordings/policy-tasktrained.ckpt \
+		--checkpoint recordings/policy-tasktrained-ready.ckpt --json > docs/results/demo-fidelity.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
