@@ -21,8 +21,9 @@ import numpy as np
 LEVELS = (0.1, 0.2, 0.4)
 
 
-def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int):
-    """FidelityChunks of every re-plan of the kinematic executions of the eight task demos."""
+def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int, tasks: tuple[str, ...] | None = None):
+    """FidelityChunks of every re-plan of the kinematic executions of the task demos
+    (`tasks`, default the eight paper tasks)."""
     from demodiffusion_core.evaluation.fidelity import FidelityChunks
     from demodiffusion_core.evaluation.harness import task_demo
     from demodiffusion_core.policy.features import history
@@ -31,8 +32,8 @@ def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int):
     from demodiffusion_core.sim.task import TaskEnv
     from demodiffusion_core.sim.tasks import TASK_CLASSES, make_task
 
-    obs, prompts, chunks, q, tasks, rate = [], [], [], [], [], None
-    for name in TASK_CLASSES:
+    obs, prompts, chunks, q, names, rate = [], [], [], [], [], None
+    for name in tasks or tuple(TASK_CLASSES):
         task, demo = make_task(name), task_demo(name)
         rate = demo.retargeted.rate_hz
         for seed in range(base_seed, base_seed + scenes):
@@ -49,9 +50,9 @@ def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int):
                 chunks.append(record.retargeted)
                 q.append(record.observation.robot.q.copy())
                 prompts.append(record.observation.prompt)
-                tasks.append(name)
+                names.append(name)
                 step += len(record.executed)
-    return FidelityChunks(np.stack(obs), tuple(prompts), np.stack(chunks), np.stack(q), 1.0 / float(rate), tuple(tasks))
+    return FidelityChunks(np.stack(obs), tuple(prompts), np.stack(chunks), np.stack(q), 1.0 / float(rate), tuple(names))
 
 
 def run(checkpoints: list[str | None], scenes: int, base_seed: int) -> dict:
