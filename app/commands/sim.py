@@ -116,6 +116,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--noise-std", type=float, default=0.15, help="injected joint-velocity noise, rad/s (0.15)")
     d.add_argument("--start-spread", type=float, default=1.0, help="where the arm starts: 0 the ready posture, "
                    "1 (default) a posture drawn per episode around it (sim/start_pose.py)")
+    d.add_argument("--demonstrator", choices=("expert", "person"), default="expert",
+                   help="expert (default: the scripted experts) or person: the person-like human's retargeted "
+                   "hand executed kinematically (paper tasks only; sim/person_episodes.py)")
     d.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     _workers_arg(d)
     d.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="run the episodes as Ray tasks: on a "
@@ -420,7 +423,7 @@ def run_dataset(args: argparse.Namespace) -> int:
     config = DatasetConfig(episodes=args.episodes, seed=args.seed, tasks=names, spread=args.spread,
                            max_distractors=args.max_distractors, noise_fraction=args.noise_fraction,
                            noise_std=args.noise_std, workers=args.workers, family=family,
-                           start_spread=args.start_spread,
+                           start_spread=args.start_spread, demonstrator=args.demonstrator,
                            variants_per_skill=args.variants_per_skill, family_seed=args.family_seed,
                            ray_address=args.ray)
     summary = generate_dataset(args.out, config, overwrite=args.overwrite, progress=True)

@@ -84,6 +84,7 @@ from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Task
 from demodiffusion_core.version import code_version
 
 FORMAT = "demodiffusion-sim-dataset"
+DEMONSTRATORS: tuple[str, ...] = ("expert", "person")
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 EPISODES_DIR = "episodes"
@@ -121,6 +122,10 @@ class DatasetConfig:
             recipe of the priors before this field); 1 (default) a posture drawn from
             the episode's seed in `sim.start_pose.StartRegion`, so the prior has seen
             the arm start where a person's demo puts it.
+        demonstrator: "expert" (default, the scripted experts) or "person": the
+            person-like human does each paper task in the episode's scene and its
+            retargeted hand is executed kinematically (`sim.person_episodes`); needs
+            family "paper"; no action noise and no start posture apply to it.
     """
 
     episodes: int
@@ -136,6 +141,7 @@ class DatasetConfig:
     family_seed: int = 0
     ray_address: str | None = None
     start_spread: float = 1.0
+    demonstrator: str = "expert"
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -157,6 +163,11 @@ class DatasetConfig:
             raise ValidationError(f"noise_fraction: {self.noise_fraction}, expected a value in [0, 1]")
         if not self.noise_std >= 0.0:
             raise ValidationError(f"noise_std: {self.noise_std}, expected a non-negative value in rad/s")
+        if self.demonstrator not in DEMONSTRATORS:
+            raise ValidationError(f"demonstrator: {self.demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
+        if self.demonstrator == "person" and self.family != "paper":
+            raise ValidationError("demonstrator 'person': the person-like human has strategies for the paper tasks "
+                                  f"only, expected family 'paper' (not {self.family!r})")
         if not self.start_spread >= 0.0:
             raise ValidationError(f"start_spread: {self.start_spread}, expected a scale >= 0 (0: the ready posture)")
         object.__setattr__(self, "tasks", tuple(self.tasks))
@@ -203,7 +214,7 @@ def plan_jobs(config: DatasetConfig, tasks: list[Task]) -> list[EpisodeJob]:
     return [
         EpisodeJob(task=tasks[j % len(tasks)], seed=int(config.seed) + j // len(tasks), spread=config.spread,
                    distractors=int(distractors[j]), action_noise_std=config.noise_std if noisy[j] else 0.0,
-                   stream="train", start_spread=config.start_spread)
+                   stream="train", start_spread=config.start_spread, demonstrator=config.demonstrator)
         for j in range(config.episodes)
     ]
 

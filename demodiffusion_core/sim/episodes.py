@@ -274,6 +274,7 @@ class EpisodeJob:
     action_noise_std: float = 0.0
     stream: str = "eval"
     start_spread: float = 0.0
+    demonstrator: str = "expert"
 
 
 def run_job(job: EpisodeJob) -> ExpertEpisode:
@@ -285,6 +286,11 @@ def run_job(job: EpisodeJob) -> ExpertEpisode:
     start = time.perf_counter()
     task = _resolve(job.task)
     try:
+        if job.demonstrator == "person":
+            from demodiffusion_core.sim.person_episodes import run_person_episode
+
+            return run_person_episode(task, job.seed, spread=job.spread, distractors=job.distractors,
+                                      stream=job.stream, solver=_process_solver())
         return run_expert_episode(task, job.seed, spread=job.spread, distractors=job.distractors,
                                   action_noise_std=job.action_noise_std, stream=job.stream,
                                   start_spread=job.start_spread)
