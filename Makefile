@@ -145,6 +145,15 @@ results: install $(PRIOR_READY)
 		> docs/results/fresh-tasktrained/paired.json
 	$(PY) -m bench.compare_results docs/results/fresh-previous docs/results/fresh-start \
 		> docs/results/fresh-previous/paired.json
+	# Amendment 3: the upper-bound ablation, a prior trained on the person-like human's strategies.
+	test -f recordings/sim-dataset-person/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper \
+		--demonstrator person --episodes 2000 --seed 0 --out recordings/sim-dataset-person
+	$(VENV)/bin/demodiffusion train --config default --data recordings/sim-dataset-person \
+		--out recordings/policy-person.ckpt --threads 1 --resume
+	$(EVAL) --checkpoint recordings/policy-person.ckpt --methods policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 61000 --out docs/results/fresh-person-prior
+	$(PY) -m bench.compare_results docs/results/fresh-person-prior docs/results/fresh-start \
+		> docs/results/fresh-person-prior/paired.json
 	# Start states and fidelity on the person's chunks, for the four priors.
 	$(PY) -m bench.start_states --json > docs/results/start-states-generalist.json
 	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json > docs/results/start-states-generalist-ready.json
@@ -154,7 +163,8 @@ results: install $(PRIOR_READY)
 		> docs/results/start-states-tasktrained-ready.json
 	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt \
 		--checkpoint $(PRIOR_READY) --checkpoint recordings/policy-tasktrained.ckpt \
-		--checkpoint recordings/policy-tasktrained-ready.ckpt --json > docs/results/demo-fidelity.json
+		--checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
+		--json > docs/results/demo-fidelity.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
