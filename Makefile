@@ -154,6 +154,8 @@ results: install $(PRIOR_READY)
 		--seed 61000 --out docs/results/fresh-person-prior
 	$(PY) -m bench.compare_results docs/results/fresh-person-prior docs/results/fresh-start \
 		> docs/results/fresh-person-prior/paired.json
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-person.ckpt --json \
+		> docs/results/fidelity-person.json
 	# Start states and fidelity on the person's chunks, for the four priors.
 	$(PY) -m bench.start_states --json > docs/results/start-states-generalist.json
 	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json > docs/results/start-states-generalist-ready.json
