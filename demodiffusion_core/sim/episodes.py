@@ -50,7 +50,7 @@ from typing import Callable, Iterable, Iterator, Sequence, TypeVar  # noqa: E402
 import numpy as np  # noqa: E402
 
 from demodiffusion_core.errors import ValidationError  # noqa: E402
-from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Layout, Task, TaskEnv, layout_to_dict  # noqa: E402
+from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Layout, Observation, Task, TaskEnv, layout_to_dict  # noqa: E402
 
 #: Spawn-key codes of the random streams (see the module docstring).
 STREAMS: dict[str, int] = {"eval": 0, "train": 1, "human": 2}
@@ -78,6 +78,21 @@ def episode_layout(task: Task, seed: int, *, stream: str = "eval", spread: float
     """The layout of episode `seed` in `stream` (what `run_expert_episode` runs in)."""
     layout_seq, _ = episode_seed_sequence(task.name, seed, stream).spawn(2)
     return task.sample_layout(np.random.default_rng(layout_seq), spread=spread, distractors=distractors)
+
+
+def observation_arrays(observations: Sequence[Observation]) -> dict[str, np.ndarray]:
+    """The per-step arrays of `ExpertEpisode` from N observations: q, dq (N, 7),
+    gripper_opening (N,), tcp_pose (N, 4, 4), object_state (N, OBJECT_STATE_DIM),
+    timestamps (N,) seconds."""
+    obs = list(observations)
+    return {
+        "q": np.array([o.robot.q for o in obs]).reshape(-1, 7),
+        "dq": np.array([o.robot.dq for o in obs]).reshape(-1, 7),
+        "gripper_opening": np.array([o.robot.gripper_opening for o in obs], dtype=np.float64),
+        "tcp_pose": np.array([o.robot.tcp_pose for o in obs]).reshape(-1, 4, 4),
+        "object_state": np.array([o.object_state for o in obs]).reshape(-1, OBJECT_STATE_DIM),
+        "timestamps": np.array([o.robot.time for o in obs], dtype=np.float64),
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,13 +262,7 @@ def run_expert_episode(
     return ExpertEpisode(
         task_name=task.name, prompt=task.prompt, seed=int(seed), stream=stream, spread=float(spread),
         distractors=int(distractors), action_noise_std=float(action_noise_std), layout=layout,
-        success=bool(record.success),
-        q=np.array([o.robot.q for o in obs]).reshape(-1, 7),
-        dq=np.array([o.robot.dq for o in obs]).reshape(-1, 7),
-        gripper_opening=np.array([o.robot.gripper_opening for o in obs], dtype=np.float64),
-        tcp_pose=np.array([o.robot.tcp_pose for o in obs]).reshape(-1, 4, 4),
-        object_state=np.array([o.object_state for o in obs]).reshape(-1, OBJECT_STATE_DIM),
-        timestamps=np.array([o.robot.time for o in obs], dtype=np.float64),
+        success=bool(record.success), **observation_arrays(obs),
         actions=actions, executed_actions=executed, rate_hz=float(rate),
         seconds=time.perf_counter() - start,
     )

@@ -22,8 +22,8 @@ import time
 import numpy as np
 
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.sim.episodes import ExpertEpisode, episode_seed_sequence
-from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Task
+from demodiffusion_core.sim.episodes import ExpertEpisode, episode_layout, episode_seed_sequence, observation_arrays
+from demodiffusion_core.sim.task import Task
 
 
 def run_person_episode(task: Task, seed: int, *, spread: float = 1.0, distractors: int = 2,
@@ -56,10 +56,10 @@ def run_person_episode(task: Task, seed: int, *, spread: float = 1.0, distractor
         raise ValidationError(f"task {task.name!r}: no person strategy, expected a paper task "
                               "(sim/human_strategies.py)")
     start = time.perf_counter()
-    children = episode_seed_sequence(task.name, seed, stream).spawn(4)
-    layout = task.sample_layout(np.random.default_rng(children[0]), spread=spread, distractors=int(distractors))
+    layout = episode_layout(task, seed, stream=stream, spread=spread, distractors=int(distractors))
+    person_seq = episode_seed_sequence(task.name, seed, stream).spawn(4)[3]
     params = HumanDemoParams()
-    human = synthesize_demo(task, params, np.random.default_rng(children[3]), layout)
+    human = synthesize_demo(task, params, np.random.default_rng(person_seq), layout)
     solver = solver or IKSolver()
     demo = retarget_to_robot(human.hand, RetargetParams(tool_offset=tuple(retarget_tool_offset(params))), solver)
     observations, sent = [], []
@@ -76,12 +76,6 @@ def run_person_episode(task: Task, seed: int, *, spread: float = 1.0, distractor
     return ExpertEpisode(
         task_name=task.name, prompt=task.prompt, seed=int(seed), stream=stream, spread=float(spread),
         distractors=int(distractors), action_noise_std=0.0, layout=layout, success=bool(success),
-        q=np.array([o.robot.q for o in obs]).reshape(-1, 7),
-        dq=np.array([o.robot.dq for o in obs]).reshape(-1, 7),
-        gripper_opening=np.array([o.robot.gripper_opening for o in obs], dtype=np.float64),
-        tcp_pose=np.array([o.robot.tcp_pose for o in obs]).reshape(-1, 4, 4),
-        object_state=np.array([o.object_state for o in obs]).reshape(-1, OBJECT_STATE_DIM),
-        timestamps=np.array([o.robot.time for o in obs], dtype=np.float64),
-        actions=actions, executed_actions=actions.copy(), rate_hz=float(demo.retargeted.rate_hz),
+        **observation_arrays(obs), actions=actions, executed_actions=actions.copy(), rate_hz=float(demo.retargeted.rate_hz),
         seconds=time.perf_counter() - start,
     )
