@@ -118,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "1 (default) a posture drawn per episode around it (sim/start_pose.py)")
     d.add_argument("--demonstrator", choices=("expert", "person"), default="expert",
                    help="expert (default: the scripted experts) or person: the person-like human's retargeted "
-                   "hand executed kinematically (paper tasks only; sim/person_episodes.py)")
+                   "hand executed kinematically (paper tasks and the skill family; sim/person_episodes.py)")
     d.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     _workers_arg(d)
     d.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="run the episodes as Ray tasks: on a "

@@ -13,7 +13,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train the generalist policy on a sim dataset",
                        description="Train the policy (EMA weights, resumable) and write one checkpoint file.")
     p.add_argument("--config", default="default", choices=sorted(CONFIGS), help="network and training budget")
-    p.add_argument("--data", required=True, type=Path, help="dataset folder from `demodiffusion sim dataset`")
+    p.add_argument("--data", required=True, type=Path, nargs="+", metavar="DIR",
+                   help="dataset folder(s) from `demodiffusion sim dataset`; several are trained on together "
+                   "(e.g. the expert's and the person's datasets of the skill family)")
     p.add_argument("--out", required=True, type=Path, help="checkpoint to write")
     p.add_argument("--steps", type=int, help="override the config's number of training steps")
     p.add_argument("--init", type=Path, metavar="CKPT", help="fine-tune this checkpoint (its network, normalizers "
@@ -55,7 +57,8 @@ def run_train(args: argparse.Namespace) -> int:
         bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
         bar.update(0)
 
-    result = train(config, args.data, args.out, resume=args.resume, progress=progress, init=args.init)
+    data = args.data if len(args.data) > 1 else args.data[0]
+    result = train(config, data, args.out, resume=args.resume, progress=progress, init=args.init)
     bar.close()
     out = result.to_json()
     if args.loss_plot:

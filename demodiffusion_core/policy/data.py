@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -61,9 +63,25 @@ def action_chunks(actions: np.ndarray, horizon: int) -> np.ndarray:
     return padded[idx]
 
 
-def load_windows(data_dir: str | Path, horizon: int, n_obs_steps: int) -> TrainingWindows:
-    """All training windows of a dataset folder."""
-    files = episode_files(Path(data_dir))
+def dataset_files(data_dirs: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The episode files of one dataset folder, or of several in the order given
+    (each folder's files sorted), e.g. a scripted expert's and a person's datasets of
+    the same tasks. A folder named twice is an error: its episodes would count double."""
+    dirs = [Path(data_dirs)] if isinstance(data_dirs, (str, os.PathLike)) else [Path(d) for d in data_dirs]
+    if not dirs:
+        raise DemoFormatError("data: no dataset folder given, expected at least one")
+    resolved = [d.resolve() for d in dirs]
+    twice = sorted({str(d) for d in dirs if resolved.count(d.resolve()) > 1})
+    if twice:
+        raise DemoFormatError(f"data: {', '.join(twice)} named more than once, expected each dataset folder once")
+    return [f for d in dirs for f in episode_files(d)]
+
+
+def load_windows(data_dir: str | Path | Sequence[str | Path], horizon: int, n_obs_steps: int) -> TrainingWindows:
+    """All training windows of a dataset folder (or of several: `dataset_files`).
+
+    With one folder the windows and `dataset_hash` are those of that folder alone."""
+    files = dataset_files(data_dir)
     digest = hashlib.sha256()
     obs, acts, pidx, prompts, tasks = [], [], [], [], set()
     for f in files:

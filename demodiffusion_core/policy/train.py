@@ -16,7 +16,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -103,7 +103,7 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> N
 
 def train(
     config: PolicyConfig,
-    data_dir: str | os.PathLike,
+    data_dir: str | os.PathLike | Sequence[str | os.PathLike],
     out: str | os.PathLike,
     *,
     resume: bool = False,
@@ -116,7 +116,8 @@ def train(
 
     Args:
         config: network, objective and training budget.
-        data_dir: a folder written by `demodiffusion sim dataset`.
+        data_dir: a folder written by `demodiffusion sim dataset`, or several
+            (`policy.data.dataset_files`: trained on together).
         out: checkpoint path.
         resume: continue from `<out>.state` if it exists.
         checkpoint_every: steps between training-state saves.

@@ -123,9 +123,10 @@ class DatasetConfig:
             the episode's seed in `sim.start_pose.StartRegion`, so the prior has seen
             the arm start where a person's demo puts it.
         demonstrator: "expert" (default, the scripted experts) or "person": the
-            person-like human does each paper task in the episode's scene and its
-            retargeted hand is executed kinematically (`sim.person_episodes`); needs
-            family "paper"; no action noise and no start posture apply to it.
+            person-like human does each task in the episode's scene (a paper task's
+            strategy, or a family variant's skill's: `sim.skills.person`) and its
+            retargeted hand is executed kinematically (`sim.person_episodes`); no
+            action noise and no start posture apply to it.
     """
 
     episodes: int
@@ -165,9 +166,6 @@ class DatasetConfig:
             raise ValidationError(f"noise_std: {self.noise_std}, expected a non-negative value in rad/s")
         if self.demonstrator not in DEMONSTRATORS:
             raise ValidationError(f"demonstrator: {self.demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
-        if self.demonstrator == "person" and self.family != "paper":
-            raise ValidationError("demonstrator 'person': the person-like human has strategies for the paper tasks "
-                                  f"only, expected family 'paper' (not {self.family!r})")
         if not self.start_spread >= 0.0:
             raise ValidationError(f"start_spread: {self.start_spread}, expected a scale >= 0 (0: the ready posture)")
         object.__setattr__(self, "tasks", tuple(self.tasks))

@@ -641,7 +641,7 @@ def synthesize_demo(
     params = params or HumanDemoParams()
     rng = rng if rng is not None else np.random.default_rng(0)
     layout = layout or task.nominal_layout()
-    strategy = strategy_for(task.name) if params.strategy == "person" else None
+    strategy = strategy_for(task) if params.strategy == "person" else None
     if strategy is None:
         return _robot_plan_demo(task, params, rng, layout)
     return _person_demo(task, strategy, params, rng, layout)

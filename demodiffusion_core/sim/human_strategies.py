@@ -344,7 +344,7 @@ class HumanStrategy:
         """The person's hand keyframes for the scene `env` is in (reset)."""
         b = _Builder(shape, self.flexion, self.hand_point)
         self.build(task, env, b)
-        return b.plan(self.task_name, self.description)
+        return b.plan(task.name, self.description)
 
     def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -421,22 +421,24 @@ class CloseMicrowaveHuman(HumanStrategy):
         radius = self.push_fraction * g.door_width
         up = np.array([0.0, 0.0, 1.0])
 
+        side = g.hinge_side  # +1 the microwave's (left) hinge, -1 a door hinged on the right
+
         def placed(beta: float) -> tuple[np.ndarray, np.ndarray]:
-            outer = rot @ door_outer_normal(beta)
-            edge = rot @ door_direction(beta)
-            point = _world(frame, g.hinge_local + radius * door_direction(beta)
-                           + g.door_thickness / 2 * door_outer_normal(beta))
+            outer = rot @ door_outer_normal(beta, side)
+            edge = rot @ door_direction(beta, side)
+            point = _world(frame, g.hinge_local + radius * door_direction(beta, side)
+                           + g.door_thickness / 2 * door_outer_normal(beta, side))
             fwd = -np.cos(self.finger_tilt_rad) * edge - np.sin(self.finger_tilt_rad) * up
             return frame_from(fwd, -outer), point
 
         R0, p0 = placed(beta0)
-        b.place(R0, p0 + APPROACH_STANDOFF_M * (rot @ door_outer_normal(beta0)), self.closure, 0.5, contact=False)
+        b.place(R0, p0 + APPROACH_STANDOFF_M * (rot @ door_outer_normal(beta0, side)), self.closure, 0.5, contact=False)
         b.place(R0, p0, self.closure, APPROACH_S)
         for beta in _arc(beta0, 0.0):
             b.place(*placed(beta), self.closure, 0.2)
         b.hold(self.closure, 0.3)
         R, p = placed(0.0)
-        b.place(R, p + 0.08 * (rot @ door_outer_normal(0.0)) + 0.03 * up, 0.3, 0.5, contact=False)
+        b.place(R, p + 0.08 * (rot @ door_outer_normal(0.0, side)) + 0.03 * up, 0.3, 0.5, contact=False)
 
 
 class DragBasketHuman(HumanStrategy):
@@ -449,14 +451,14 @@ class DragBasketHuman(HumanStrategy):
                    "fingers on the rim's inner edge, palm over the rim, pulling the basket 20 cm to the right "
                    "on the table, then opening the hook and lifting away")
     below_rim_m: ClassVar[float] = 0.0
-    drag_m: ClassVar[float] = 0.20
     tilt_rad: ClassVar[float] = float(np.radians(35.0))
 
     def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
         g = task.geometry
         pose = env.body_pose("basket")
         rot = pose[:3, :3]
-        right = np.asarray(task.drag_direction, float)
+        right = np.asarray(task.drag_direction, float)  # the basket's: the robot's right; a variant's own
+        drag = float(task.drag_distance)  # 20 cm for the basket
         name, centre, size, normal = max(g.walls(), key=lambda w: float((rot @ w[3]) @ right))
         outward = rot @ normal
         inward = -outward
@@ -468,9 +470,9 @@ class DragBasketHuman(HumanStrategy):
         b.place(R, contact + 0.08 * -down, 0.2, 0.5, contact=False)
         b.place(R, contact, 0.2, APPROACH_S)
         b.hold(0.8, FINGER_MOTION_S)
-        b.place(R, contact + self.drag_m * right, 0.8, 0.5)
+        b.place(R, contact + drag * right, 0.8, 0.5)
         b.hold(0.2, FINGER_MOTION_S)
-        b.place(R, contact + self.drag_m * right + 0.10 * -down, 0.3, 0.5, contact=False)
+        b.place(R, contact + drag * right + 0.10 * -down, 0.3, 0.5, contact=False)
 
 
 class WipeTableHuman(HumanStrategy):
@@ -481,19 +483,18 @@ class WipeTableHuman(HumanStrategy):
     flexion = FLAT
     description = ("flat hand, palm centre on the tissue's centre, fingers pointing forward turned 15 deg "
                    "inward, wiping it 20 cm to the right in one stroke, then lifting")
-    stroke_m: ClassVar[float] = 0.20
     yaw_rad: ClassVar[float] = float(np.radians(15.0))
 
     def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
         pose = env.body_pose("tissue")
         contact = pose[:3, 3] + np.array([0.0, 0.0, task.geometry.size[2] / 2])
-        right = np.array([0.0, -1.0, 0.0])
+        stroke = np.asarray(task.stroke, float)  # the tissue's: 20 cm to the robot's right; a variant's own
         R = frame_from(np.array([np.cos(self.yaw_rad), np.sin(self.yaw_rad), 0.0]), np.array([0.0, 0.0, -1.0]))
         up = np.array([0.0, 0.0, 1.0])
         b.place(R, contact + 0.08 * up, 0.05, 0.5, contact=False)
         b.place(R, contact, 0.05, APPROACH_S)
-        b.place(R, contact + self.stroke_m * right, 0.05, 0.5)
-        b.place(R, contact + self.stroke_m * right + 0.10 * up, 0.3, 0.5, contact=False)
+        b.place(R, contact + stroke, 0.05, 0.5)
+        b.place(R, contact + stroke + 0.10 * up, 0.3, 0.5, contact=False)
 
 
 class PickBearHuman(HumanStrategy):
@@ -533,11 +534,13 @@ class _PickPlaceHuman(HumanStrategy):
     release_gap_m: ClassVar[float] = 0.005
 
     def pinch(self, b: _Builder, grasp: np.ndarray, closing: np.ndarray, approach: np.ndarray, width: float,
-              carry: np.ndarray, place_drop: float = 0.0, lift: float | None = None) -> None:
+              carry: np.ndarray, place_drop: float = 0.0, lift: float | None = None,
+              hold_s: float | None = None) -> None:
         """Pinch at `grasp` across `closing` (thumb -> index), the wrist back along
         `approach`; lift by `lift` (default `lift_m`; 0 slides the object on the table),
         move by `carry` (xy), lower by `place_drop` relative to where it was lifted from,
-        release, retreat."""
+        release, retreat. With `hold_s`, the hand instead keeps the object lifted (and
+        carried) for that many seconds and the plan ends there (a pick)."""
         lift_m = self.lift_m if lift is None else lift
         c = pinch_closure(b.shape, b.flexion, width)
         kp = palm_frame_keypoints(c, b.shape, b.flexion)
@@ -551,6 +554,9 @@ class _PickPlaceHuman(HumanStrategy):
             lifted = grasp + lift_m * up
             b.place(R, lifted, c, 0.5)
             b.place(R, lifted + carry, c, 0.5)
+            if hold_s is not None:
+                b.hold(c, hold_s)
+                return
             placed = lifted + carry - (lift_m - place_drop) * up
             b.place(R, placed, c, APPROACH_S)
         else:
@@ -641,7 +647,20 @@ STRATEGIES: dict[str, type[HumanStrategy]] = {
 }
 
 
-def strategy_for(task_name: str) -> HumanStrategy | None:
-    """The task's human strategy, or None for a task without one (a test's toy task)."""
-    cls = STRATEGIES.get(task_name)
+def strategy_for(task: Task | str) -> HumanStrategy | None:
+    """The human strategy of a task (or a paper task's name), or None for a task
+    without one (a test's toy task).
+
+    A paper task has its own (`STRATEGIES`); a variant of the generalist skill family
+    (`sim.skills`) gets its skill's (`sim.skills.person.SKILL_STRATEGIES`): a person
+    closes a chest's lid as a laptop's, wipes with a sponge as with a tissue."""
+    if isinstance(task, str):
+        cls = STRATEGIES.get(task)
+        return cls() if cls is not None else None
+    skill = getattr(task, "skill", None)
+    if skill is None:
+        return strategy_for(task.name)
+    from demodiffusion_core.sim.skills.person import SKILL_STRATEGIES
+
+    cls = SKILL_STRATEGIES.get(skill)
     return cls() if cls is not None else None

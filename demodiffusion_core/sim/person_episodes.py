@@ -52,8 +52,8 @@ def run_person_episode(task: Task, seed: int, *, spread: float = 1.0, distractor
     from demodiffusion_core.sim.task import TaskEnv
     from demodiffusion_core.types import RetargetParams
 
-    if strategy_for(task.name) is None:
-        raise ValidationError(f"task {task.name!r}: no person strategy, expected a paper task "
+    if strategy_for(task) is None:
+        raise ValidationError(f"task {task.name!r}: no person strategy, expected a paper task or a skill-family variant "
                               "(sim/human_strategies.py)")
     start = time.perf_counter()
     layout = episode_layout(task, seed, stream=stream, spread=spread, distractors=int(distractors))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.sim.dataset import DatasetConfig, plan_jobs
+from demodiffusion_core.sim.dataset import DatasetConfig, family_tasks, plan_jobs
 from demodiffusion_core.sim.episodes import run_expert_episode
 from demodiffusion_core.sim.person_episodes import run_person_episode
 from demodiffusion_core.sim.task import TaskEnv
@@ -36,11 +36,12 @@ def test_actions_replayed_from_the_start_reproduce_the_episode() -> None:
     assert not np.allclose(ep.q[0], expert.q[0], atol=0.05)
 
 
-def test_person_needs_a_paper_task() -> None:
+def test_person_needs_a_task_with_a_strategy() -> None:
     with pytest.raises(ValidationError, match="task 'pick_box': no person strategy"):
         run_person_episode(PickBox(), 0)
-    with pytest.raises(ValidationError, match="demonstrator 'person'.*expected family 'paper'"):
-        DatasetConfig(episodes=2, demonstrator="person")
+    # The skill family has the person's strategies too (sim/skills/person.py).
+    family = DatasetConfig(episodes=3, demonstrator="person")
+    assert {j.demonstrator for j in plan_jobs(family, family_tasks(family))} == {"person"}
     with pytest.raises(ValidationError, match="demonstrator: 'robot', expected one of expert, person"):
         DatasetConfig(episodes=2, family="paper", demonstrator="robot")
     config = DatasetConfig(episodes=2, family="paper", tasks=("iron_right",), demonstrator="person")
