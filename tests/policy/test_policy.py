@@ -210,3 +210,22 @@ def test_fine_tuning_keeps_the_checkpoint_and_adds_new_prompts(trained, toy_data
     assert set(base.prompt_embeddings) < set(tuned.prompt_embeddings)
     assert "reach the new target" in tuned.prompt_embeddings
     assert meta["train"]["training_tasks"] == ["toy"]
+
+
+def test_windows_of_several_dataset_folders(tmp_path) -> None:
+    """Two folders train together: every window of each, in the order given; one
+    folder alone keeps its own hash; a folder named twice is refused."""
+    from tests.policy.conftest import write_dataset
+
+    a = write_dataset(tmp_path / "a", episodes=3, steps=20, seed=1)
+    b = write_dataset(tmp_path / "b", episodes=2, steps=25, seed=2)
+    wa, wb = load_windows(a, 10, 2), load_windows(b, 10, 2)
+    both = load_windows([a, b], 10, 2)
+    assert len(both) == len(wa) + len(wb) == 3 * 20 + 2 * 25
+    np.testing.assert_array_equal(both.actions, np.concatenate([wa.actions, wb.actions]))
+    np.testing.assert_array_equal(both.obs, np.concatenate([wa.obs, wb.obs]))
+    assert load_windows([a], 10, 2).dataset_hash == wa.dataset_hash != both.dataset_hash
+    with pytest.raises(DemoFormatError, match="named more than once"):
+        load_windows([a, tmp_path / "a" / ".." / "a"], 10, 2)
+    with pytest.raises(DemoFormatError, match="no dataset folder"):
+        load_windows([], 10, 2)
