@@ -58,16 +58,28 @@ bench: install
 	$(VENV)/bin/demodiffusion bench studio
 	$(VENV)/bin/demodiffusion bench remote_policy
 
-# Reproduce the bundled policy from scratch: the generalist skill family's dataset (2000
-# episodes, no paper task, each arm starting at a posture drawn around the ready one:
-# --start-spread 1, the default; about 4 minutes on 2 cores), then training (6000 steps,
-# one torch thread: about 25 minutes). Resumable: run it again after a stop. The folder
-# name carries the recipe, so data of the earlier ready-start recipe is never reused.
+# Reproduce the bundled policy from scratch (docs/protocol.md, amendment 4): two datasets
+# of the generalist skill family (no paper task): the scripted experts' (2000 episodes,
+# each arm starting at a posture drawn around the ready one: --start-spread 1, the
+# default; about 4 minutes on 2 cores) and the person-like human's (2000 attempted, the
+# successful ones kept; about 8 minutes), then training on both together (6000 steps, one
+# torch thread: about 25 minutes). Resumable: run it again after a stop. The folder names
+# carry the recipe, so data of an earlier recipe is never reused.
 DATASET := recordings/sim-dataset-start
+PERSON_DATASET := recordings/sim-dataset-family-person
 policy: install
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
-	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) --out demodiffusion_core/data/policy-default.ckpt \
-		--threads 1 --loss-plot docs/policy-loss.png --resume
+	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
+		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) $(PERSON_DATASET) \
+		--out demodiffusion_core/data/policy-default.ckpt --threads 1 --loss-plot docs/policy-loss.png --resume
+
+# The previous bundled prior (the experts' family data alone, amendment 1's recipe: the
+# train command above with --data $(DATASET) only), kept as a comparison row; taken from git.
+PRIOR_EXPERT := recordings/policy-generalist-expert.ckpt
+$(PRIOR_EXPERT):
+	@mkdir -p recordings
+	git show e21b618:demodiffusion_core/data/policy-default.ckpt > $@
 
 # The ablation prior "trained on the evaluation tasks": the same recipe on the eight paper
 # tasks' expert data (README "Results"; not bundled). policy-tasktrained-ready is the same
@@ -97,28 +109,44 @@ levers: install
 	$(VENV)/bin/demodiffusion bench levers
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendment 1 (about 3 hours on 2 cores with the two ablation
+# docs/protocol.md and its amendments 1-4 (about 4 hours on 2 cores with the ablation
 # priors' datasets and trainings); each results file records the commit it came from.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
-# from git (PRIOR_READY) and by policy-tasktrained-ready.
+# from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
+# experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
-results: install $(PRIOR_READY)
-	$(VENV)/bin/demodiffusion bench fidelity --json > docs/results/fidelity-generalist.json
+results: install $(PRIOR_READY) $(PRIOR_EXPERT)
+	$(VENV)/bin/demodiffusion bench fidelity --json > docs/results/fidelity-mixed.json
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json > docs/results/fidelity-generalist.json
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
 		> docs/results/fidelity-generalist-ready.json
-	# The protocol's run (ready-start generalist) and amendment 1's (a): the bundled start-spread prior, same seeds.
+	# The protocol's run (ready-start generalist) and amendment 1's (a): the start-spread prior, same seeds.
 	$(EVAL) --checkpoint $(PRIOR_READY) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
 		--seed 31000 --out docs/results/protocol --plot docs/results/success-vs-k.png
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 --seed 31000 \
-		--out docs/results/protocol-start --plot docs/results/success-vs-k-start.png
-	# (b) fresh seeds, nobody looked at them: the bundled prior, and the previous generalist beside it.
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-start
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
+		--seed 31000 --out docs/results/protocol-start --plot docs/results/success-vs-k-start.png
+	# (b) fresh seeds, nobody looked at them: the start-spread prior, and the previous generalist beside it.
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 61000 --out docs/results/fresh-start
 	$(EVAL) --checkpoint $(PRIOR_READY) --methods policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 \
 		--out docs/results/fresh-previous
 	# Amendment 2: a second fresh seed set, pooled with the first.
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 71000 --out docs/results/fresh-start-2
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 71000 --out docs/results/fresh-start-2
 	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
 		> docs/results/fresh-pooled.json
+	# Amendment 4: the bundled (mixed) generalist on three fresh sets, the experts-only one beside it on 81000.
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 81000 --out docs/results/fresh-mixed-3
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 81000 --out docs/results/fresh-expert-3
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-mixed
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 71000 --out docs/results/fresh-mixed-2
+	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
+		> docs/results/fresh-mixed-pooled.json
+	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
+		docs/results/fresh-expert-3 > docs/results/fresh-expert-pooled.json
+	$(PY) -m bench.compare_results docs/results/fresh-mixed-3 docs/results/fresh-expert-3 \
+		> docs/results/fresh-mixed-3/paired.json
 	# Table III (robustness) with the bundled prior.
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/demo-scene
@@ -157,14 +185,15 @@ results: install $(PRIOR_READY)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-person.ckpt --json \
 		> docs/results/fidelity-person.json
 	# Start states and fidelity on the person's chunks, for the four priors.
-	$(PY) -m bench.start_states --json > docs/results/start-states-generalist.json
+	$(PY) -m bench.start_states --json > docs/results/start-states-mixed.json
+	$(PY) -m bench.start_states --checkpoint $(PRIOR_EXPERT) --json > docs/results/start-states-generalist.json
 	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json > docs/results/start-states-generalist-ready.json
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained.ckpt --json \
 		> docs/results/start-states-tasktrained.json
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
 		> docs/results/start-states-tasktrained-ready.json
 	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt \
-		--checkpoint $(PRIOR_READY) --checkpoint recordings/policy-tasktrained.ckpt \
+		--checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) --checkpoint recordings/policy-tasktrained.ckpt \
 		--checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
 		--json > docs/results/demo-fidelity.json
 
