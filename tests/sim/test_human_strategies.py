@@ -105,20 +105,28 @@ FIRST_CONTACT = {
 }
 
 
-@pytest.mark.parametrize("name", TASKS)
-def test_first_contact_touches_the_simulated_object(demos, name):
-    demo = demos[name]
-    geoms, kind = FIRST_CONTACT[name]
-    env = scene(name, demo)
+def assert_first_contact(task, demo, geoms: tuple[str, ...], kind: str) -> None:
+    """The demo's first contact, in the scene MuJoCo compiles for `task`, is on the
+    surface of one of `geoms` (kind "surface", within 2 mm) or inside one ("inside")."""
+    env = TaskEnv(task, demo.layout)
+    env.reset()
     try:
+        names = {env.model.geom(i).name for i in range(env.model.ngeom)}
+        present = [g for g in geoms if g in names]
+        assert present, f"{task.name}: none of {geoms} in the compiled scene"
         point = hand_point(demo.hand_point, demo.clean_keypoints[demo.contact_frames[0]])
-        d = min(signed_distance(env.model, env.data, g, point) for g in geoms)
+        d = min(signed_distance(env.model, env.data, g, point) for g in present)
     finally:
         env.close()
     if kind == "surface":
-        assert abs(d) < 0.002, f"{name}: hand point {d * 1000:.1f} mm from the surface"
+        assert abs(d) < 0.002, f"{task.name}: hand point {d * 1000:.1f} mm from the surface"
     else:
-        assert d < 0.0, f"{name}: hand point {d * 1000:.1f} mm outside the object"
+        assert d < 0.0, f"{task.name}: hand point {d * 1000:.1f} mm outside the object"
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_first_contact_touches_the_simulated_object(demos, name):
+    assert_first_contact(make_task(name), demos[name], *FIRST_CONTACT[name])
 
 
 @pytest.mark.parametrize("name, hinge, geom, end_deg", [

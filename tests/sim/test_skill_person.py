@@ -12,13 +12,13 @@ import pytest
 
 from demodiffusion_core.sim.hand_model import HandShape
 from demodiffusion_core.sim.human import HumanDemoParams, synthesize_demo
-from demodiffusion_core.sim.human_strategies import CloseLaptopHuman, hand_point, strategy_for
+from demodiffusion_core.sim.human_strategies import CloseLaptopHuman, palm_rotation_of, strategy_for
 from demodiffusion_core.sim.person_episodes import run_person_episode
 from demodiffusion_core.sim.skills import SKILL_SAMPLERS, training_family
 from demodiffusion_core.sim.skills.person import SKILL_STRATEGIES, PushBlockHuman
 from demodiffusion_core.sim.task import TaskEnv
 from demodiffusion_core.sim.tasks import make_task
-from tests.sim.test_human_strategies import signed_distance
+from tests.sim.test_human_strategies import assert_first_contact
 
 CLEAN = HumanDemoParams(shape=HandShape()).clean()
 #: One variant per skill (variant 1: the second of each; doors hinge on both sides over the family).
@@ -54,20 +54,7 @@ def demos():
 def test_first_contact_touches_the_variants_object(demos, skill):
     demo, task = demos[skill], VARIANTS[skill]
     assert demo.strategy == task.name and len(demo.contact_frames) >= 2
-    geoms, kind = FIRST_CONTACT[skill]
-    env = TaskEnv(task, demo.layout)
-    env.reset()
-    try:
-        names = [g for g in geoms if g in {env.model.geom(i).name for i in range(env.model.ngeom)}]
-        assert names, f"{skill}: none of {geoms} in the compiled scene"
-        point = hand_point(demo.hand_point, demo.clean_keypoints[demo.contact_frames[0]])
-        d = min(signed_distance(env.model, env.data, g, point) for g in names)
-    finally:
-        env.close()
-    if kind == "surface":
-        assert abs(d) < 0.002, f"{skill}: hand point {d * 1000:.1f} mm from the surface"
-    else:
-        assert d < 0.0, f"{skill}: hand point {d * 1000:.1f} mm outside the object"
+    assert_first_contact(task, demo, *FIRST_CONTACT[skill])
 
 
 @pytest.mark.parametrize("skill, along", [("push", "distance"), ("drag", "drag_distance"), ("wipe", "stroke")])
@@ -84,21 +71,24 @@ def test_the_hand_moves_the_variants_own_way(demos, skill, along):
     np.testing.assert_allclose(moved[:2], expected[:2], atol=2e-3)
 
 
-def test_push_pads_face_the_push_and_doors_hinge_on_either_side(demos):
-    assert PushBlockHuman.hand_point == "finger_pads"
+def test_push_pads_face_the_push(demos):
+    """While pushing, the palm faces the push direction (its palmar axis within 50 deg
+    of it) and the fingers point down: the pads, not the back of the hand, push."""
+    demo, task = demos["push"], VARIANTS["push"]
+    assert demo.hand_point == PushBlockHuman.hand_point
+    d = np.asarray(task.direction)
+    for frame in demo.contact_frames:
+        R = palm_rotation_of(demo.clean_keypoints[frame])
+        assert R[:, 2] @ d > np.cos(np.radians(50.0)) and R[2, 0] < -0.5
+
+
+def test_doors_hinged_on_either_side_are_pushed_on_their_face():
     doors = [t for t in training_family(8, 0, skills=("close_door",))]
     sides = {t.geometry.hinge_side for t in doors}
     assert sides == {1.0, -1.0}
     right_hinged = next(t for t in doors if t.geometry.hinge_side < 0)
     demo = synthesize_demo(right_hinged, CLEAN, np.random.default_rng(0))
-    env = TaskEnv(right_hinged, demo.layout)
-    env.reset()
-    try:
-        point = hand_point(demo.hand_point, demo.clean_keypoints[demo.contact_frames[0]])
-        d = signed_distance(env.model, env.data, "microwave_door_geom", point)
-    finally:
-        env.close()
-    assert abs(d) < 0.002, f"right-hinged door: palm {d * 1000:.1f} mm from the door"
+    assert_first_contact(right_hinged, demo, ("microwave_door_geom",), "surface")
 
 
 def test_a_person_episode_of_a_family_variant_is_recorded_and_checked():
