@@ -147,6 +147,9 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 		docs/results/fresh-expert-3 > docs/results/fresh-expert-pooled.json
 	$(PY) -m bench.compare_results docs/results/fresh-mixed-3 docs/results/fresh-expert-3 \
 		> docs/results/fresh-mixed-3/paired.json
+	$(PY) -m bench.compare_results --plot docs/results/fresh-pooled-priors.png docs/results/fresh-expert-pooled.json \
+		docs/results/fresh-mixed-pooled.json --labels "experts-only generalist,mixed generalist (bundled)" \
+		--title "48 fresh scenes per task (base seeds 61000, 71000, 81000), 95 % intervals on the averages"
 	# Table III (robustness) with the bundled prior.
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/demo-scene

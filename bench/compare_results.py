@@ -14,6 +14,10 @@ k rule is read on the pooled base-policy outcomes (k = 0.2 where it never succee
 0.4), and DemoDiffusion at that k, kinematic, the base policy and DemoDiffusion at every
 evaluated k are reported with 95 % intervals, with the paired differences from
 kinematic (docs/protocol.md, amendment 2).
+
+`python -m bench.compare_results --plot PNG POOLED.json [POOLED.json ...] [--labels A,B] [--title T]`:
+draws pooled summaries (the JSON that --pool prints) of priors run on the same scenes side
+by side, per task (`evaluation.eval_plots.plot_pooled_priors`).
 """
 from __future__ import annotations
 
@@ -87,7 +91,20 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path, nargs="+", help="RUN_A RUN_B, or with --pool one or more runs")
     p.add_argument("--pool", action="store_true", help="pool the runs' episodes (disjoint scenes, same methods)")
+    p.add_argument("--plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of priors on the "
+                   "same scenes: draw them side by side per task")
+    p.add_argument("--labels", help="with --plot: comma-separated names of the priors (default: the file names)")
+    p.add_argument("--title", default="", help="with --plot: the figure's title")
     args = p.parse_args()
+    if args.plot:
+        from demodiffusion_core.evaluation.eval_plots import plot_pooled_priors
+
+        labels = args.labels.split(",") if args.labels else [r.stem for r in args.runs]
+        if len(labels) != len(args.runs):
+            p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
+        pooled = {label: json.loads(r.read_text()) for label, r in zip(labels, args.runs)}
+        print(plot_pooled_priors(pooled, args.plot, title=args.title))
+        return
     if args.pool:
         print(json.dumps(pool(args.runs), indent=1))
         return

@@ -52,3 +52,60 @@ def plot_success_vs_noise(rows: list[dict], path: str | os.PathLike, title: str 
     out = atomic_write(path, lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
     return out
+
+
+#: The bars `plot_pooled_priors` draws per prior: (summary key, label).
+POOLED_BARS: tuple[tuple[str, str], ...] = (("policy", "base policy"), ("demodiffusion_rule", "DemoDiffusion (paper's k)"))
+
+
+def pooled_bar_values(pooled: dict[str, dict], tasks: list[str]) -> dict[str, np.ndarray]:
+    """Bar heights (%) of `plot_pooled_priors`: "kinematic" (from the first prior's
+    summary) and "<prior> / <bar label>" for each prior and `POOLED_BARS` entry, each
+    (len(tasks) + 1,): the tasks, then the average over tasks."""
+    def row(summary: dict) -> np.ndarray:
+        return 100 * np.array([summary["per_task"][t] for t in tasks] + [summary["success_rate"]])
+
+    first = next(iter(pooled.values()))
+    values = {"kinematic": row(first["kinematic"])}
+    for name, p in pooled.items():
+        for key, label in POOLED_BARS:
+            values[f"{name} / {label}"] = row(p[key])
+    return values
+
+
+def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: str = "") -> Path:
+    """Per-task success (%) of kinematic retargeting, and of each prior's base policy and
+    DemoDiffusion at the paper's rule, side by side; the average group has the 95 %
+    bootstrap intervals. `pooled`: prior name -> `bench.compare_results --pool` output
+    (the same scenes for every prior)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not pooled:
+        raise ValueError("pooled: no prior given, expected at least one pooled summary")
+    first = next(iter(pooled.values()))
+    tasks = list(first["kinematic"]["per_task"])
+    values = pooled_bar_values(pooled, tasks)
+    cis = {"kinematic": first["kinematic"]["ci95"]}
+    for name, p in pooled.items():
+        for key, label in POOLED_BARS:
+            cis[f"{name} / {label}"] = p[key]["ci95"]
+    x = np.arange(len(tasks) + 1)
+    width = 0.8 / len(values)
+    fig, ax = plt.subplots(figsize=(11, 4.5), dpi=100)
+    for i, (label, v) in enumerate(values.items()):
+        pos = x - 0.4 + (i + 0.5) * width
+        ax.bar(pos, v, width, label=label, color="0.55" if label == "kinematic" else f"C{i - 1}")
+        lo, hi = (100 * np.asarray(cis[label]))
+        ax.errorbar(pos[-1], v[-1], yerr=[[v[-1] - lo], [hi - v[-1]]], color="k", capsize=3, lw=1)
+    ax.axvline(len(tasks) - 0.5, color="0.3", lw=1)
+    ax.set_xticks(x, tasks + ["average"], rotation=20, ha="right", fontsize=8)
+    ax.set_ylim(0, 105), ax.set_ylabel("success (%)")
+    ax.set_title(title or "success per task, pooled scenes")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    out = atomic_write(path, lambda f: fig.savefig(f, format="png"))
+    plt.close(fig)
+    return out

@@ -63,3 +63,21 @@ def test_pool_reads_the_rule_on_the_pooled_policy(tmp_path: Path) -> None:
     # t: 1 - 0 in both scenes, u: 1 - 1: the difference is 0.5 in every resample.
     assert r["demodiffusion_rule_minus_kinematic"] == {"difference": pytest.approx(0.5), "ci95": pytest.approx([0.5, 0.5])}
     assert r["demodiffusion_0.2_minus_kinematic"]["difference"] == pytest.approx(0.0)
+
+
+def test_pooled_priors_plot_draws_each_priors_pooled_rates(tmp_path: Path) -> None:
+    """The bars are the pooled per-task rates (%) and their average, kinematic once."""
+    from demodiffusion_core.evaluation.eval_plots import plot_pooled_priors, pooled_bar_values
+
+    rows = [("t", "kinematic", 0.0, 1, True), ("t", "policy", 1.0, 1, False), ("t", "demodiffusion", 0.2, 1, True),
+            ("u", "kinematic", 0.0, 1, False), ("u", "policy", 1.0, 1, True), ("u", "demodiffusion", 0.4, 1, True),
+            ("u", "demodiffusion", 0.2, 1, False), ("t", "demodiffusion", 0.4, 1, False)]
+    a = pool([_run(tmp_path / "a", {"t": 0.2, "u": 0.4}, rows)])
+    values = pooled_bar_values({"A": a, "B": a}, ["t", "u"])
+    assert list(values) == ["kinematic", "A / base policy", "A / DemoDiffusion (paper's k)", "B / base policy",
+                            "B / DemoDiffusion (paper's k)"]
+    assert values["kinematic"].tolist() == [100.0, 0.0, 50.0]
+    assert values["A / base policy"].tolist() == [0.0, 100.0, 50.0]
+    assert values["A / DemoDiffusion (paper's k)"].tolist() == [100.0, 100.0, 100.0]  # t at 0.2, u at 0.4
+    path = plot_pooled_priors({"A": a}, tmp_path / "p.png")
+    assert path.read_bytes()[:4] == b"\x89PNG"
