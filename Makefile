@@ -157,6 +157,10 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --keypoint-shift 0.05 --out docs/results/shift-5cm
 	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --variant thumb-index --out docs/results/thumb-index
+	for c in "demo-scene" "shift-5cm --keypoint-shift 0.05" "thumb-index --variant thumb-index"; do set -- $$c; \
+		$(VENV)/bin/demodiffusion eval --checkpoint $(PRIOR_EXPERT) --spread 0 --tasks close_laptop,banana_on_plate \
+		--methods kinematic,demodiffusion --noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 $$2 $$3 \
+		--out docs/results/expert-prior/$$1 || exit 1; done
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
 		--plot docs/results/rollouts-close_laptop.png --json > docs/results/rollouts-close_laptop.json
 	# The ablation: priors trained on the evaluation tasks, ready-start (protocol seeds) and start-spread (fresh seeds).
@@ -196,8 +200,9 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
 		> docs/results/start-states-tasktrained-ready.json
 	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt \
-		--checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) --checkpoint recordings/policy-tasktrained.ckpt \
-		--checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
+		--checkpoint $(PRIOR_EXPERT) --json > docs/results/demo-fidelity-mixed.json
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) \
+		--checkpoint recordings/policy-tasktrained.ckpt --checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
 		--json > docs/results/demo-fidelity.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
