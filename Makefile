@@ -10,7 +10,7 @@ OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
 
-.PHONY: install studio demo test bench policy policy-tasktrained policy-tasktrained-ready levers results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-tasktrained policy-tasktrained-ready levers levers-generalist results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -107,6 +107,20 @@ $(PRIOR_READY):
 # The refinement-fidelity levers, one at a time (about an hour on 2 cores).
 levers: install
 	$(VENV)/bin/demodiffusion bench levers
+
+# Two measurements of the generalist's fidelity gap (docs/results/fidelity-generalist-levers.json
+# holds the figures; about 40 minutes): a family of 32 variants per skill, and the
+# experts-only generalist on its own tasks in unseen scenes.
+levers-generalist: install $(PRIOR_EXPERT)
+	test -f recordings/sim-dataset-v32/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 \
+		--variants-per-skill 32 --out recordings/sim-dataset-v32
+	$(VENV)/bin/demodiffusion train --config default --data recordings/sim-dataset-v32 --out recordings/policy-v32.ckpt \
+		--threads 1 --resume
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-v32.ckpt --json
+	test -f recordings/sim-dataset-family-heldout/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 112 \
+		--seed 900000 --noise-fraction 0 --spread 1 --max-distractors 2 --start-spread 0 \
+		--out recordings/sim-dataset-family-heldout
+	$(VENV)/bin/demodiffusion bench fidelity --data recordings/sim-dataset-family-heldout --checkpoint $(PRIOR_EXPERT) --json
 
 # Every table and figure of the README's Results from the current code, under
 # docs/protocol.md and its amendments 1-4 (about 4 hours on 2 cores with the ablation
