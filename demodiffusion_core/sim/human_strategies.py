@@ -271,7 +271,7 @@ class HumanPlan:
 
 
 @dataclass
-class _Builder:
+class HandPlanBuilder:
     """Accumulates keyframes for one strategy: places the hand point on contacts."""
 
     shape: HandShape
@@ -342,11 +342,11 @@ class HumanStrategy:
 
     def plan(self, task: Task, env: TaskEnv, shape: HandShape) -> HumanPlan:
         """The person's hand keyframes for the scene `env` is in (reset)."""
-        b = _Builder(shape, self.flexion, self.hand_point)
+        b = HandPlanBuilder(shape, self.flexion, self.hand_point)
         self.build(task, env, b)
         return b.plan(task.name, self.description)
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:  # pragma: no cover - abstract
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -369,7 +369,7 @@ class CloseLaptopHuman(HumanStrategy):
     below_edge_m: ClassVar[float] = 0.015
     closure: ClassVar[float] = 0.3
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         from demodiffusion_core.sim.tasks.close_laptop import lid_back_normal, lid_direction
 
         g = task.geometry
@@ -411,7 +411,7 @@ class CloseMicrowaveHuman(HumanStrategy):
     finger_tilt_rad: ClassVar[float] = float(np.radians(30.0))
     closure: ClassVar[float] = 0.1
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         from demodiffusion_core.sim.tasks.close_microwave import door_direction, door_outer_normal
 
         g = task.geometry
@@ -453,7 +453,7 @@ class DragBasketHuman(HumanStrategy):
     below_rim_m: ClassVar[float] = 0.0
     tilt_rad: ClassVar[float] = float(np.radians(35.0))
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         g = task.geometry
         pose = env.body_pose("basket")
         rot = pose[:3, :3]
@@ -485,7 +485,7 @@ class WipeTableHuman(HumanStrategy):
                    "inward, wiping it 20 cm to the right in one stroke, then lifting")
     yaw_rad: ClassVar[float] = float(np.radians(15.0))
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         pose = env.body_pose("tissue")
         contact = pose[:3, 3] + np.array([0.0, 0.0, task.geometry.size[2] / 2])
         stroke = np.asarray(task.stroke, float)  # the tissue's: 20 cm to the robot's right; a variant's own
@@ -508,7 +508,7 @@ class PickBearHuman(HumanStrategy):
                    "neck's axis across the palm); lifting it 15 cm and holding it there")
     lift_m: ClassVar[float] = 0.15
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         pose = env.body_pose("bear")
         radius = task.geometry.neck_radius
         axis = pose[:3, 3] + pose[:3, 2] * task.geometry.neck_z
@@ -525,7 +525,7 @@ class PickBearHuman(HumanStrategy):
         b.hold(closure, 1.0)
 
 
-class _PickPlaceHuman(HumanStrategy):
+class PickPlaceHuman(HumanStrategy):
     """Shared by the pinch tasks: pinch, lift, carry, lower (or slide), release."""
 
     hand_point = "pinch"
@@ -533,7 +533,7 @@ class _PickPlaceHuman(HumanStrategy):
     lift_m: ClassVar[float] = 0.12
     release_gap_m: ClassVar[float] = 0.005
 
-    def pinch(self, b: _Builder, grasp: np.ndarray, closing: np.ndarray, approach: np.ndarray, width: float,
+    def pinch(self, b: HandPlanBuilder, grasp: np.ndarray, closing: np.ndarray, approach: np.ndarray, width: float,
               carry: np.ndarray, place_drop: float = 0.0, lift: float | None = None,
               hold_s: float | None = None) -> None:
         """Pinch at `grasp` across `closing` (thumb -> index), the wrist back along
@@ -566,7 +566,7 @@ class _PickPlaceHuman(HumanStrategy):
         b.place(R, placed + 0.10 * up, 0.3, 0.5, contact=False)
 
 
-class BowlOnStoveHuman(_PickPlaceHuman):
+class BowlOnStoveHuman(PickPlaceHuman):
     """A pinch on the near rim (thumb inside), carried to the stove."""
 
     task_name = "bowl_on_stove"
@@ -575,7 +575,7 @@ class BowlOnStoveHuman(_PickPlaceHuman):
                    "let go, then lift the hand")
     below_rim_m: ClassVar[float] = 0.015
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         bowl = env.body_pose("bowl")
         toward = np.array([-1.0, 0.0, 0.0])
         # The wall point nearest the person: on the rim circle, toward -x.
@@ -590,7 +590,7 @@ class BowlOnStoveHuman(_PickPlaceHuman):
         self.pinch(b, rim, radial, approach, task.bowl.wall, carry, drop)
 
 
-class BananaOnPlateHuman(_PickPlaceHuman):
+class BananaOnPlateHuman(PickPlaceHuman):
     """A thumb-index pinch across the banana's middle, carried to the plate."""
 
     task_name = "banana_on_plate"
@@ -599,7 +599,7 @@ class BananaOnPlateHuman(_PickPlaceHuman):
                    "and let go, then lift the hand")
     tilt_rad: ClassVar[float] = float(np.radians(30.0))
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         pose = env.body_pose("banana")
         r = task.banana.radius
         centre = pose[:3, 3] + pose[:3, 2] * r
@@ -612,7 +612,7 @@ class BananaOnPlateHuman(_PickPlaceHuman):
         self.pinch(b, centre, closing, approach, 2 * r, carry, drop)
 
 
-class IronRightHuman(_PickPlaceHuman):
+class IronRightHuman(PickPlaceHuman):
     """A thumb-fingers clamp on the sides of the iron's handle, sliding it onto the
     curtain on the table."""
 
@@ -624,7 +624,7 @@ class IronRightHuman(_PickPlaceHuman):
     tilt_rad: ClassVar[float] = float(np.radians(30.0))
     grip_height: ClassVar[float] = 0.6
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         g = task.geometry
         pose = env.body_pose("iron")
         grip = _world(pose, np.array([0.0, 0.0, g.base[2] + self.grip_height * g.handle[2]]))

@@ -35,18 +35,18 @@ from demodiffusion_core.sim.human_strategies import (
     CloseLaptopHuman,
     CloseMicrowaveHuman,
     DragBasketHuman,
+    HandPlanBuilder,
     HumanStrategy,
     IronRightHuman,
+    PickPlaceHuman,
     WipeTableHuman,
-    _Builder,
-    _PickPlaceHuman,
     frame_from,
 )
 from demodiffusion_core.sim.skills.blocks import BLOCK
 from demodiffusion_core.sim.task import Task, TaskEnv
 
 
-class PickBlockHuman(_PickPlaceHuman):
+class PickBlockHuman(PickPlaceHuman):
     """A thumb-index pinch across the block from above, lifting and holding it."""
 
     task_name = "pick"
@@ -59,7 +59,7 @@ class PickBlockHuman(_PickPlaceHuman):
     grip_depth_m: ClassVar[float] = 0.025
     hold_s: ClassVar[float] = 1.0
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         pose = env.body_pose(BLOCK)
         size = task.geometry.size
         top = pose[:3, 3] + np.array([0.0, 0.0, size[2] / 2])
@@ -80,7 +80,7 @@ class PushBlockHuman(HumanStrategy):
     pitch_rad: ClassVar[float] = float(np.radians(45.0))
     closure: ClassVar[float] = 0.3
 
-    def build(self, task: Task, env: TaskEnv, b: _Builder) -> None:
+    def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
         pose = env.body_pose(BLOCK)
         d = np.asarray(task.direction, float)
         local = pose[:2, :2].T @ d[:2]
