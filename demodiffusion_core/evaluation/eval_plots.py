@@ -48,10 +48,7 @@ def plot_success_vs_noise(rows: list[dict], path: str | os.PathLike, title: str 
     ax.set_xlabel("noise level k = s*/S"), ax.set_ylabel("success (%)")
     ax.set_title(title or "success against the noise level")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    fig.tight_layout()
-    out = atomic_write(path, lambda f: fig.savefig(f, format="png"))
-    plt.close(fig)
-    return out
+    return _save_png(fig, path)
 
 
 #: The bars `plot_pooled_priors` draws per prior: (summary key, label).
@@ -105,6 +102,13 @@ def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: 
     ax.set_ylim(0, 105), ax.set_ylabel("success (%)")
     ax.set_title(title or "success per task, pooled scenes")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    return _save_png(fig, path)
+
+
+def _save_png(fig, path: str | os.PathLike) -> Path:
+    """Lay out, write atomically as PNG, close the figure; the written path."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     out = atomic_write(path, lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
