@@ -57,8 +57,7 @@ def run_train(args: argparse.Namespace) -> int:
         bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
         bar.update(0)
 
-    data = args.data if len(args.data) > 1 else args.data[0]
-    result = train(config, data, args.out, resume=args.resume, progress=progress, init=args.init)
+    result = train(config, args.data, args.out, resume=args.resume, progress=progress, init=args.init)
     bar.close()
     out = result.to_json()
     if args.loss_plot:

@@ -55,19 +55,23 @@ def plot_success_vs_noise(rows: list[dict], path: str | os.PathLike, title: str 
 POOLED_BARS: tuple[tuple[str, str], ...] = (("policy", "base policy"), ("demodiffusion_rule", "DemoDiffusion (paper's k)"))
 
 
-def pooled_bar_values(pooled: dict[str, dict], tasks: list[str]) -> dict[str, np.ndarray]:
-    """Bar heights (%) of `plot_pooled_priors`: "kinematic" (from the first prior's
-    summary) and "<prior> / <bar label>" for each prior and `POOLED_BARS` entry, each
-    (len(tasks) + 1,): the tasks, then the average over tasks."""
-    def row(summary: dict) -> np.ndarray:
-        return 100 * np.array([summary["per_task"][t] for t in tasks] + [summary["success_rate"]])
-
+def pooled_bars(pooled: dict[str, dict]) -> dict[str, dict]:
+    """The summaries `plot_pooled_priors` draws as bars, by label: "kinematic" (from the
+    first prior's summary), then "<prior> / <bar label>" for each prior and `POOLED_BARS`
+    entry (each a --pool summary: success_rate, ci95, per_task)."""
     first = next(iter(pooled.values()))
-    values = {"kinematic": row(first["kinematic"])}
+    bars = {"kinematic": first["kinematic"]}
     for name, p in pooled.items():
         for key, label in POOLED_BARS:
-            values[f"{name} / {label}"] = row(p[key])
-    return values
+            bars[f"{name} / {label}"] = p[key]
+    return bars
+
+
+def pooled_bar_values(pooled: dict[str, dict], tasks: list[str]) -> dict[str, np.ndarray]:
+    """Bar heights (%) of `plot_pooled_priors`, by `pooled_bars` label, each
+    (len(tasks) + 1,): the tasks, then the average over tasks."""
+    return {label: 100 * np.array([s["per_task"][t] for t in tasks] + [s["success_rate"]])
+            for label, s in pooled_bars(pooled).items()}
 
 
 def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: str = "") -> Path:
@@ -85,10 +89,7 @@ def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: 
     first = next(iter(pooled.values()))
     tasks = list(first["kinematic"]["per_task"])
     values = pooled_bar_values(pooled, tasks)
-    cis = {"kinematic": first["kinematic"]["ci95"]}
-    for name, p in pooled.items():
-        for key, label in POOLED_BARS:
-            cis[f"{name} / {label}"] = p[key]["ci95"]
+    cis = {label: s["ci95"] for label, s in pooled_bars(pooled).items()}
     x = np.arange(len(tasks) + 1)
     width = 0.8 / len(values)
     fig, ax = plt.subplots(figsize=(11, 4.5), dpi=100)

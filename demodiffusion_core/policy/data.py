@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -70,8 +71,8 @@ def dataset_files(data_dirs: str | Path | Sequence[str | Path]) -> list[Path]:
     dirs = [Path(data_dirs)] if isinstance(data_dirs, (str, os.PathLike)) else [Path(d) for d in data_dirs]
     if not dirs:
         raise DemoFormatError("data: no dataset folder given, expected at least one")
-    resolved = [d.resolve() for d in dirs]
-    twice = sorted({str(d) for d in dirs if resolved.count(d.resolve()) > 1})
+    seen = Counter(d.resolve() for d in dirs)
+    twice = sorted({str(d) for d in dirs if seen[d.resolve()] > 1})
     if twice:
         raise DemoFormatError(f"data: {', '.join(twice)} named more than once, expected each dataset folder once")
     return [f for d in dirs for f in episode_files(d)]
