@@ -47,7 +47,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pinocchio as pin
@@ -233,6 +233,13 @@ class _FrankyArm:
         self.prompt = ""
         self.confirmed_start: np.ndarray | None = None
         self._stop = threading.Event()
+        #: Serialises sending a motion with `halt()`: a halt from another thread lands
+        #: either before the send (which then sees `may_send` false) or after it (and
+        #: stops what was sent); never between the check and the send.
+        self._send_lock = threading.Lock()
+        #: Asked under that lock right before a velocity motion goes out: False (the
+        #: e-stop engaged while this step waited for its period) sends nothing.
+        self.may_send: Callable[[], bool] = lambda: True
         self._next_time = 0.0
         self._gripper_target: tuple[bool, float] | None = None
         self._last_velocity = np.zeros(NUM_ARM_JOINTS)
@@ -318,7 +325,10 @@ class _FrankyArm:
             # franky cannot switch motion types while one runs: let the last velocity command
             # end (it lasts `motion_periods`), then move
             self._join(5.0)
-            self._move(franky.JointMotion(np.asarray(q, dtype=np.float64), relative_dynamics_factor=self.config.start_speed))
+            with self._send_lock:  # a halt that came since this reset began: no move
+                if not self._stop.is_set():
+                    self._move(franky.JointMotion(np.asarray(q, dtype=np.float64),
+                                                  relative_dynamics_factor=self.config.start_speed))
             while not self._join(0.05):
                 if self._stop.is_set():
                     break
@@ -347,11 +357,14 @@ class _FrankyArm:
         self._next_time = max(self.clock(), self._next_time) + self.period
         velocity = np.asarray(safe_action[:NUM_ARM_JOINTS], dtype=np.float64)
         duration_ms = int(math.ceil(self.config.motion_periods * self.period * 1000))
-        try:
-            self._move(franky.JointVelocityMotion(velocity, franky.Duration(duration_ms)))
-            self._last_velocity, self._last_sent = velocity, self.clock()
-        except Exception as exc:
-            self._check_errors("a joint velocity command", exc)
+        with self._send_lock:
+            if not self.may_send():  # stopped while this step waited for its period: nothing goes out
+                return self.observe()
+            try:
+                self._move(franky.JointVelocityMotion(velocity, franky.Duration(duration_ms)))
+                self._last_velocity, self._last_sent = velocity, self.clock()
+            except Exception as exc:
+                self._check_errors("a joint velocity command", exc)
         closing = float(safe_action[NUM_ARM_JOINTS])
         self._gripper_command(closing >= self.config.close_at, (1.0 - closing) * self.max_width)
         self._check_errors("a joint velocity command")
@@ -360,12 +373,13 @@ class _FrankyArm:
     def halt(self) -> None:
         """Stop any motion now (any thread)."""
         self._stop.set()
-        if self.robot is None:  # closed
-            return
-        try:
-            self.robot.stop()
-        except Exception:  # nothing running, or already faulted: it is stopped either way
-            pass
+        with self._send_lock:
+            if self.robot is None:  # closed
+                return
+            try:
+                self.robot.stop()
+            except Exception:  # nothing running, or already faulted: it is stopped either way
+                pass
 
     def success(self) -> bool:
         return False
@@ -439,7 +453,14 @@ class FrankaRobot:
         self.safety = SafetyLayer(self._arm, CommandLimiter(self.limits, ConnectedArmModel(robot.model_urdf,
                                   np.array(state.F_T_EE.matrix)), config.control_hz),
                                   realtime=True, watchdog_periods=config.motion_periods + 1, joint_names=joints)
+        self._arm.may_send = self.estop_guard(self.safety)
         self._verdict = False
+
+    @staticmethod
+    def estop_guard(safety: SafetyLayer) -> Callable[[], bool]:
+        """The arm's `may_send`: False once `safety`'s e-stop is engaged, so a step that
+        was waiting for its period when the e-stop came sends nothing after the halt."""
+        return lambda: not safety.estopped
 
     @property
     def robot(self) -> Any:

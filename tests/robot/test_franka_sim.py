@@ -127,26 +127,30 @@ def test_estop_stops_a_command_stream_within_a_control_period(robot) -> None:
 
     thread = threading.Thread(target=stream)
     thread.start()
-    start = robot.observe().robot.time
-    while robot.observe().robot.time < start + 0.3:  # moving at 0.4 rad/s
-        pass
-    assert abs(robot.observe().robot.dq[6]) > 0.3
-    t_stop = robot.observe().robot.time
-    robot.safety.estop("test")
-    speeds, times = [], []
-    while robot.observe().robot.time < t_stop + 0.3:
-        o = robot.observe().robot
-        speeds.append(abs(o.dq[6]))
-        times.append(o.time - t_stop)
-    done.wait(30)
-    thread.join(30)
-    assert errors, "the stream went on after the e-stop"
-    moving = np.flatnonzero(np.array(speeds) > 0.01)
-    print(f"e-stop: at rest {times[int(moving.max(initial=0))] * 1e3:.0f} ms (robot time) after estop()")
-    assert times[int(moving.max(initial=0))] <= PERIOD  # at rest within one control period (robot time)
-    with pytest.raises(EmergencyStopError):
-        robot.step(np.r_[np.zeros(7), 0.0])
-    robot.safety.release_estop()
+    try:
+        start = robot.observe().robot.time
+        while robot.observe().robot.time < start + 0.3:  # moving at 0.4 rad/s
+            pass
+        assert abs(robot.observe().robot.dq[6]) > 0.3
+        t_stop = robot.observe().robot.time
+        robot.safety.estop("test")
+        speeds, times = [], []
+        while robot.observe().robot.time < t_stop + 0.3:
+            o = robot.observe().robot
+            speeds.append(abs(o.dq[6]))
+            times.append(o.time - t_stop)
+        done.wait(30)
+        thread.join(30)
+        assert errors, "the stream went on after the e-stop"
+        moving = np.flatnonzero(np.array(speeds) > 0.01)
+        print(f"e-stop: at rest {times[int(moving.max(initial=0))] * 1e3:.0f} ms (robot time) after estop()")
+        assert times[int(moving.max(initial=0))] <= PERIOD  # at rest within one control period (robot time)
+        with pytest.raises(EmergencyStopError):
+            robot.step(np.r_[np.zeros(7), 0.0])
+    finally:  # the later tests share this arm: never leave it e-stopped
+        robot.safety.estop("test cleanup")
+        done.wait(30)
+        robot.safety.release_estop()
 
 
 def test_gripper_follows_the_closing_command(robot) -> None:
