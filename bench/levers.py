@@ -15,6 +15,8 @@ row after "std" differs from "std" in one field, so each row measures one lever:
                still return velocity chunks, so the measurement is unchanged
     std-h16    z-score with horizon 16 (the executor still runs 8 open-loop, and
                the deviation is measured after those 8)
+    std-wide   z-score with every U-Net level 1.5x as wide (`--config default-wide`:
+               2.25x the parameters): the network-size lever
 
 Training length is measured on the bundled prior's own run instead (its EMA weights
 every 1500 steps; README "Refinement fidelity"). About 7-15 minutes a variant on one
@@ -42,6 +44,7 @@ VARIANTS: dict[str, dict] = {
     "std-x0": {"action_normalization": "std", "clip_sample": 5.0, "prediction": "sample"},
     "std-position": {"action_normalization": "std", "clip_sample": 5.0, "action_representation": "position"},
     "std-h16": {"action_normalization": "std", "clip_sample": 5.0, "horizon": 16},
+    "std-wide": {"action_normalization": "std", "clip_sample": 5.0, "down_dims": (96, 192, 384)},
 }
 DATASET_EPISODES = 480
 TRAIN_STEPS = 1500

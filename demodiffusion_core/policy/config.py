@@ -140,6 +140,9 @@ CONFIGS: dict[str, PolicyConfig] = {
     # The bundled policy: 3.1M parameters, 6000 steps at batch 128: 30-60 minutes on 2 cores.
     "default": PolicyConfig(name="default"),
     "default-flow": PolicyConfig(name="default-flow", objective="flow"),
+    # The network-size lever (README "Refinement fidelity"): every U-Net level 1.5x as
+    # wide, 2.25x the parameters (7.0M; a 28 MB checkpoint, over the bundled prior's 20 MB).
+    "default-wide": PolicyConfig(name="default-wide", down_dims=(96, 192, 384)),
 }
 
 
