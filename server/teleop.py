@@ -58,6 +58,8 @@ from server.storage import now_iso
 TeleopMode = Literal["gizmo", "hand"]
 #: Ended sessions kept for GET /api/teleop/{id}.
 MAX_ENDED = 32
+#: `stop()` waits at most this long for a session another thread is ending (seconds).
+FINISH_TIMEOUT_S = 30.0
 ID_PREFIX = "tele"
 
 
@@ -105,7 +107,8 @@ class TeleopInfo(BaseModel):
     noise_level: float
     state: str = Field(description="idle, refused, ramping, engaged, deadman, estopped, stopped")
     message: str
-    active: bool = Field(description="the session is running (false once stopped or e-stopped)")
+    active: bool = Field(description="the session is running (false once it has stopped or been e-stopped and its "
+                                     "episode is stored)")
     clutch: bool = Field(description="hand mode: the operator holds the clutch; gizmo: targets are arriving")
     tcp_pose: list[list[float]] = Field(description="the robot's TCP pose (4x4), robot base frame")
     q: list[float] = Field(description="arm joints, rad")
@@ -144,7 +147,11 @@ class _Session:
     target: np.ndarray | None = None
     latencies: list[float] = field(default_factory=list)
     plan_ms: list[float] = field(default_factory=list)
+    #: True until the session has ended and its episode is stored (`final` is set then).
     active: bool = True
+    #: Set when the session starts ending (refuses operator input; one `_finish` runs).
+    ending: bool = False
+    ended: threading.Event = field(default_factory=threading.Event)
     error: str | None = None
     final: TeleopInfo | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -265,8 +272,8 @@ class TeleopManager:
     def stop(self, session_id: str) -> TeleopInfo:
         """End the session: zero velocity, the episode written, the robot released."""
         session = self._session(session_id)
-        if session.active:
-            self._finish(session, "finished", None)
+        self._finish(session, "finished", None)
+        session.ended.wait(FINISH_TIMEOUT_S)  # another thread may be ending it (e-stop, idle stop)
         return self.get(session_id)
 
     def close(self) -> None:
@@ -275,6 +282,7 @@ class TeleopManager:
             running = [s for s in self._sessions.values() if s.active]
         for s in running:
             self._finish(s, "finished", None)
+            s.ended.wait(FINISH_TIMEOUT_S)
 
     # ------------------------------------------------------------------ operator input
 
@@ -373,7 +381,7 @@ class TeleopManager:
 
     def _running(self, session_id: str) -> _Session:
         session = self._session(session_id)
-        if not session.active:
+        if session.ending:
             raise ConflictError(f"teleop session {session_id} has ended ({session.controller.state}); start a new one")
         return session
 
@@ -390,7 +398,7 @@ class TeleopManager:
                 if s.hand.clutch:
                     s.last_input = step.sent_time
             idle = step.sent_time - s.last_input
-        if idle > self.idle_stop_s and s.active:
+        if idle > self.idle_stop_s and not s.ending:
             s.error = f"stopped after {idle:.0f} s without operator input (the episode is kept)"
             threading.Thread(target=self._finish, args=(s, "finished", s.error), daemon=True).start()
 
@@ -404,9 +412,9 @@ class TeleopManager:
 
     def _finish(self, s: _Session, state: str, error: str | None) -> None:
         with s.lock:
-            if not s.active:
+            if s.ending:
                 return
-            s.active = False
+            s.ending = True
         try:
             if s.loop is not None:
                 s.loop.stop()
@@ -426,11 +434,18 @@ class TeleopManager:
             self.episodes.finished(s.episode_id, state=state, steps=summary["steps"], seconds=summary["seconds"],
                                    sim_success=success, error=error)
         finally:
-            s.final = self._info(s)
-            if s.env is not None and s.close_env:
-                s.env.close()
-            s.lease.release()
-            with self._lock:
-                ended = [k for k, v in self._sessions.items() if not v.active]
-                for k in ended[:-MAX_ENDED]:
-                    del self._sessions[k]
+            try:
+                if s.env is not None and s.close_env:
+                    s.env.close()
+                s.lease.release()
+            finally:
+                # inactive only now: whoever sees active=False finds the episode stored
+                # and the robot free for the next session
+                with s.lock:
+                    s.active = False
+                s.final = self._info(s)
+                s.ended.set()
+                with self._lock:
+                    ended = [k for k, v in self._sessions.items() if not v.active]
+                    for k in ended[:-MAX_ENDED]:
+                        del self._sessions[k]

@@ -21,6 +21,12 @@ gripper command, into one action for a `RobotEnvironment`:
 5. **Engaged**: IK warm-started from the previous solution, then a joint step clipped
    to `velocity_scale` times the URDF velocity limits per period. A target that jumps
    more than `start_max_joint_delta` away while engaged is refused (re-engage).
+   A parallel gripper grasps alike when turned a half turn about its approach axis
+   (`demo.flip_about_approach`), so at each engagement both the target and its
+   half-turned twin are solved and the one nearer the robot's joints is followed
+   for the whole engagement (`gripper_turned`); a live hand's retargeted frame is
+   then never refused for pointing the fingers the other way round. Off with
+   `use_gripper_symmetry=False`.
    With DemoDiffusion assist (`noise_level` k > 0) the retargeted chunk toward the
    target (H actions) is refined at k by the policy, conditioned on the live
    observation (`refine.refine`), in a worker beside the loop (`teleop.assist`): the
@@ -46,6 +52,7 @@ import numpy as np
 import torch
 
 from demodiffusion_core.checks import check_positive, check_unit_interval
+from demodiffusion_core.demo import flip_about_approach
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.policy import DiffusionPolicy
 from demodiffusion_core.refine import refine
@@ -85,6 +92,8 @@ class TeleopConfig:
         horizon: H, actions in the retargeted chunk that assist refines.
         noise_level: DemoDiffusion assist k = s*/S; 0 sends the retargeted action.
         seed: seed of the assist's noise.
+        use_gripper_symmetry: at each engagement also try the target turned a half
+            turn about the gripper's approach axis, and follow the nearer of the two.
     """
 
     rate_hz: float = 15.0
@@ -98,6 +107,7 @@ class TeleopConfig:
     horizon: int = 10
     noise_level: float = 0.0
     seed: int = 0
+    use_gripper_symmetry: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "deadman_s", "start_max_joint_delta", "ramp_step", "reach_position", "reach_rotation"):
@@ -149,6 +159,8 @@ class TeleopCommand:
         assist_wait_seconds: of which waiting for the assist's refinement.
         assist_chunk: assist: the refined chunk the action comes from ...
         assist_offset: ... and which of its actions was sent (ticks since it was planned).
+        gripper_turned: the target is followed turned a half turn about the approach
+            axis (the equivalent grasp nearer the arm, chosen at engagement).
     """
 
     action: np.ndarray
@@ -162,6 +174,7 @@ class TeleopCommand:
     assist_wait_seconds: float = 0.0
     assist_chunk: RefinedChunk | None = None
     assist_offset: int | None = None
+    gripper_turned: bool = False
 
 
 def chunk_toward(q_now: np.ndarray, q_goal: np.ndarray, gripper: float, horizon: int, max_step: np.ndarray,
@@ -206,6 +219,7 @@ class TeleopController:
         self._state: TeleopState = "idle"
         self._message = "waiting for the operator: hold the clutch to move"
         self._q_goal: np.ndarray | None = None
+        self._turned = False  # the engagement follows the half-turned target
         self._refused_ticks = 0
         self._gripper: float | None = None
         self._history: deque[np.ndarray] = deque(maxlen=policy.config.n_obs_steps if policy is not None else 1)
@@ -308,8 +322,11 @@ class TeleopController:
             self._refused_ticks += 1
             if self._refused_ticks % RECHECK_TICKS:
                 return self._hold(start, "refused", self._message, inp)
-        warm = self._q_goal if moving and self._q_goal is not None else q
-        q_goal, reason = self._solve(inp.tcp_pose, warm, self.config.ik_iterations if moving else START_IK_ITERATIONS)
+        if moving and self._q_goal is not None:
+            target = flip_about_approach(inp.tcp_pose[None])[0] if self._turned else inp.tcp_pose
+            q_goal, reason = self._solve(target, self._q_goal, self.config.ik_iterations)
+        else:
+            q_goal, reason, self._turned = self._solve_nearer(inp.tcp_pose, q)
         if reason:
             return self._hold(start, "refused", reason, inp)
         delta = np.abs(q_goal - q)
@@ -330,7 +347,7 @@ class TeleopController:
             action = np.concatenate([step * self.config.rate_hz, [gripper]])
             chunk = action[None]
             return TeleopCommand(action, self._state, self._message, inp.time, q_goal, chunk, chunk,
-                                 time.perf_counter() - start)
+                                 time.perf_counter() - start, gripper_turned=self._turned)
         k = self.config.noise_level
         horizon = self.config.horizon if k > 0 else 1
         retargeted = chunk_toward(q, q_goal, gripper, horizon, self._max_step, self.config.rate_hz)
@@ -346,9 +363,10 @@ class TeleopController:
         vmax = self._max_step * self.config.rate_hz
         action[:7] = np.clip(action[:7], -vmax, vmax)
         action[7] = float(action[7] >= GRIPPER_CLOSE_AT)
-        self._set("engaged", "following the target" + (f" (DemoDiffusion assist, k = {k:g})" if k > 0 else ""))
+        self._set("engaged", "following the target" + (f" (DemoDiffusion assist, k = {k:g})" if k > 0 else "")
+                  + (" with the gripper turned a half turn (the same grasp, nearer the arm)" if self._turned else ""))
         return TeleopCommand(action, self._state, self._message, input_time, q_goal, retargeted, refined,
-                             time.perf_counter() - start, waited, chunk, offset)
+                             time.perf_counter() - start, waited, chunk, offset, self._turned)
 
     # ------------------------------------------------------------- helpers
 
@@ -388,6 +406,18 @@ class TeleopController:
         action[7] = self._gripper or 0.0
         return TeleopCommand(action, state, message, None if inp is None else inp.time, None, action[None],
                              action[None], time.perf_counter() - start)
+
+    def _solve_nearer(self, target: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, str, bool]:
+        """The start check's IK from the robot's joints q (7,): of the target and (with
+        `use_gripper_symmetry`) its half-turned twin, the reachable solution with the
+        smaller largest joint move from q; (q_goal, reason, turned)."""
+        q_goal, reason = self._solve(target, q, START_IK_ITERATIONS)
+        if not self.config.use_gripper_symmetry:
+            return q_goal, reason, False
+        q_turned, reason_turned = self._solve(flip_about_approach(target[None])[0], q, START_IK_ITERATIONS)
+        if reason_turned or (not reason and np.abs(q_goal - q).max() <= np.abs(q_turned - q).max()):
+            return q_goal, reason, False
+        return q_turned, "", True
 
     def _solve(self, target: np.ndarray, q_warm: np.ndarray, iterations: int) -> tuple[np.ndarray, str]:
         """IK of the target warm-started at q_warm; a reason when it is unreachable."""

@@ -196,3 +196,33 @@ def test_assist_refines_the_live_chunk_before_sending(client, service, tmp_path)
         assert not np.allclose(p.refined, p.retargeted)  # the policy changed the chunk
         np.testing.assert_allclose(p.executed[0, :7], np.clip(p.refined[0, :7], -vmax, vmax), atol=1e-9)
         assert p.executed[0, 7] == float(p.refined[0, 7] >= 0.5)
+
+
+def test_a_session_reads_inactive_only_once_its_episode_is_stored(client, service, monkeypatch):
+    """The e-stop ends the session in a worker thread; storing the episode is made slow
+    here (0.5 s). A client that polls `active` must never see it false while the episode
+    still reads "recording" (the race CI once caught in the test above)."""
+    episodes = service.teleop.episodes
+    store = episodes.finished
+
+    def slow_store(*args, **kwargs):
+        time.sleep(0.5)
+        return store(*args, **kwargs)
+
+    monkeypatch.setattr(episodes, "finished", slow_store)
+    sid = _start(client)
+    pose = np.array(client.get(f"/api/teleop/{sid}").json()["tcp_pose"])
+    pose[:3, 3] += [0.05, 0.0, 0.0]
+    _stream(client, sid, pose, 0.5)
+    assert client.post("/api/robot/stop", json={"reason": "test"}).status_code == 200
+    seen_active = 0
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        info = client.get(f"/api/teleop/{sid}").json()
+        if not info["active"]:
+            break
+        seen_active += 1
+        time.sleep(0.02)
+    assert not info["active"] and seen_active > 0  # it was caught while ending
+    assert client.get(f"/api/episodes/{info['episode_id']}").json()["state"] == "finished"
+    client.post("/api/robot/release", json={"robot": "sim"})

@@ -174,3 +174,38 @@ def test_bad_target_poses_are_refused_with_the_reason(bad):
 def test_assist_needs_a_policy():
     with pytest.raises(ValidationError, match="policy"):
         TeleopController(TeleopConfig(noise_level=0.2))
+
+
+def _half_turned(pose: np.ndarray) -> np.ndarray:
+    """The pose turned by pi about its own z (approach) axis, built here by hand."""
+    turn = np.diag([-1.0, -1.0, 1.0, 1.0])
+    return np.asarray(pose, dtype=np.float64) @ turn
+
+
+def test_a_half_turned_target_is_followed_as_the_equivalent_grasp(env):
+    """The robot's own TCP turned a half turn about the approach axis: the same grasp
+    for a parallel gripper. Without the symmetry it needs joint 7 to turn by pi and the
+    start check refuses; with it (the default) the controller engages at once on the
+    twin nearer the arm, and FK of the measured joints has the target's approach axis
+    and position with the finger axis reversed."""
+    model = PandaModel()
+    loop, clock = _loop(env, TeleopConfig(use_gripper_symmetry=False))
+    turned = _shifted(_half_turned(loop.obs.robot.tcp_pose), dx=0.03)
+    refused = _run(loop, clock, 3, turned)
+    assert all(s.command.state == "refused" for s in refused) and "joint 7" in refused[0].command.message
+
+    loop, clock = _loop(env)
+    turned = _shifted(_half_turned(loop.obs.robot.tcp_pose), dx=0.03)
+    steps = _run(loop, clock, 30, turned)
+    assert steps[0].command.state in ("ramping", "engaged") and all(s.command.gripper_turned for s in steps)
+    assert steps[-1].command.state == "engaged" and "half turn" in steps[-1].command.message
+    tcp = model.fk(loop.obs.robot.q[None])[0]
+    assert np.linalg.norm(tcp[:3, 3] - turned[:3, 3]) < 5e-3
+    assert tcp[:3, 2] @ turned[:3, 2] > np.cos(np.radians(2.0))  # same approach axis
+    assert tcp[:3, 0] @ turned[:3, 0] < -np.cos(np.radians(2.0))  # fingers the other way round
+
+
+def test_an_unturned_target_is_not_turned(env):
+    loop, clock = _loop(env)
+    steps = _run(loop, clock, 10, _shifted(loop.obs.robot.tcp_pose, dy=0.03))
+    assert steps[-1].command.state == "engaged" and not any(s.command.gripper_turned for s in steps)
