@@ -10,7 +10,7 @@ OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
 
-.PHONY: install studio demo test bench policy policy-tasktrained policy-tasktrained-ready levers levers-generalist results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-tasktrained policy-tasktrained-ready levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -121,6 +121,17 @@ levers-generalist: install $(PRIOR_EXPERT)
 		--seed 900000 --noise-fraction 0 --spread 1 --max-distractors 2 --start-spread 0 \
 		--out recordings/sim-dataset-family-heldout
 	$(VENV)/bin/demodiffusion bench fidelity --data recordings/sim-dataset-family-heldout --checkpoint $(PRIOR_EXPERT) --json
+
+# The network-size lever (docs/results/fidelity-wide.json; about 1.5 hours on one core):
+# the experts-only recipe with a network 1.5x as wide, against the experts-only prior, on
+# the unseen paper tasks; then both widths trained on the paper tasks (bench levers).
+levers-wide: install $(PRIOR_EXPERT)
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	$(VENV)/bin/demodiffusion train --config default-wide --data $(DATASET) --out recordings/policy-wide.ckpt \
+		--threads 1 --resume
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-wide.ckpt --json
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
 # docs/protocol.md and its amendments 1-4 (about 4 hours on 2 cores with the ablation
