@@ -147,14 +147,18 @@ class _Session:
     target: np.ndarray | None = None
     latencies: list[float] = field(default_factory=list)
     plan_ms: list[float] = field(default_factory=list)
-    #: True until the session has ended and its episode is stored (`final` is set then).
-    active: bool = True
     #: Set when the session starts ending (refuses operator input; one `_finish` runs).
     ending: bool = False
+    #: Set once it has ended: its episode stored and its robot released.
     ended: threading.Event = field(default_factory=threading.Event)
     error: str | None = None
     final: TeleopInfo | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def active(self) -> bool:
+        """Running, or still ending: false only once `ended` is set."""
+        return not self.ended.is_set()
 
 
 class TeleopManager:
@@ -441,10 +445,8 @@ class TeleopManager:
             finally:
                 # inactive only now: whoever sees active=False finds the episode stored
                 # and the robot free for the next session
-                with s.lock:
-                    s.active = False
-                s.final = self._info(s)
                 s.ended.set()
+                s.final = self._info(s)
                 with self._lock:
                     ended = [k for k, v in self._sessions.items() if not v.active]
                     for k in ended[:-MAX_ENDED]:

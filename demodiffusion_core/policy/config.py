@@ -141,7 +141,7 @@ CONFIGS: dict[str, PolicyConfig] = {
     "default": PolicyConfig(name="default"),
     "default-flow": PolicyConfig(name="default-flow", objective="flow"),
     # The network-size lever (README "Refinement fidelity"): every U-Net level 1.5x as
-    # wide, 2.25x the parameters (7.0M; a 28 MB checkpoint, over the bundled prior's 20 MB).
+    # wide, 2.25x the parameters (7.0M; a 26 MB checkpoint, over the bundled prior's 20 MB).
     "default-wide": PolicyConfig(name="default-wide", down_dims=(96, 192, 384)),
 }
 
