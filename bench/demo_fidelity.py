@@ -52,7 +52,8 @@ def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int, tas
                 prompts.append(record.observation.prompt)
                 names.append(name)
                 step += len(record.executed)
-    return FidelityChunks(np.stack(obs), tuple(prompts), np.stack(chunks), np.stack(q), 1.0 / float(rate), tuple(names))
+    return FidelityChunks(np.stack(obs), tuple(prompts), np.stack(chunks), np.stack(q), 1.0 / float(rate), tuple(names),
+                          demonstrator="person")
 
 
 def run(checkpoints: list[str | None], scenes: int, base_seed: int) -> dict:

@@ -10,6 +10,11 @@ then only the remaining round(S k) of the S reverse steps run, conditioned on th
 observation, and the result is denormalized. k = 0 returns the retargeted chunk (the
 kinematic baseline); k = 1 is the base policy exactly. The noising and the reverse
 steps are the policy's own (`DiffusionPolicy.sample`), so no sampling loop is copied.
+
+A prior trained with demonstrator conditioning (`PolicyConfig.demonstrator_conditioning`)
+is told whose chunk it refines: "person" by default, since DemoDiffusion refines a
+retargeted human demonstration; k = 1 is then that policy's sample for the same
+demonstrator. Any other prior, remote ones included, is called exactly as before.
 """
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ import torch
 
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.policy.config import DEMONSTRATORS
 from demodiffusion_core.policy.policy import DiffusionPolicy
 
 
@@ -30,6 +36,7 @@ def refine(
     retargeted: np.ndarray,
     noise_level: float,
     generator: torch.Generator | None = None,
+    demonstrator: str = "person",
 ) -> np.ndarray:
     """Refine retargeted chunk(s) at noise level k.
 
@@ -40,6 +47,8 @@ def refine(
         retargeted: (B, H, 8) or (H, 8) retargeted DROID actions (rad/s, gripper [0, 1]).
         noise_level: k = s*/S in [0, 1].
         generator: torch generator of the noise eps.
+        demonstrator: who made the retargeted chunk (`policy.config.DEMONSTRATORS`),
+            for a prior conditioned on it; ignored by any other.
 
     Returns:
         Refined actions, same shape as `retargeted`.
@@ -52,8 +61,11 @@ def refine(
         raise ValidationError(f"retargeted: shape {chunk.shape}, expected (B, {want[0]}, {want[1]}) or {want}")
     if not np.all(np.isfinite(chunk)):
         raise ValidationError("retargeted: non-finite values, expected a finite action chunk")
+    if demonstrator not in DEMONSTRATORS:
+        raise ValidationError(f"demonstrator: {demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
     if k == 0.0:
         return chunk.copy()
     batch = chunk[None] if single else chunk
-    out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator)
+    who = {"demonstrator": demonstrator} if getattr(policy.config, "demonstrator_conditioning", False) else {}
+    out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator, **who)
     return out[0] if single else out

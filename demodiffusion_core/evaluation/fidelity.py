@@ -50,6 +50,8 @@ class FidelityChunks:
         q: (M, 7) joints at the re-plan, rad.
         dt: control period, s.
         tasks: M task names (for per-task breakdowns).
+        demonstrator: who made the chunks ("expert", or "person" for a retargeted
+            demo's), what refinement tells a prior conditioned on it (`refine`).
     """
 
     obs: np.ndarray
@@ -58,6 +60,7 @@ class FidelityChunks:
     q: np.ndarray
     dt: float
     tasks: tuple[str, ...]
+    demonstrator: str = "expert"
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -121,7 +124,7 @@ def measure_level(policy: DiffusionPolicy, chunks: FidelityChunks, noise_level: 
     for start in range(0, len(idx), batch):
         sel = idx[start : start + batch]
         refined[start : start + len(sel)] = refine(policy, chunks.obs[sel], [chunks.prompts[i] for i in sel],
-                                                   chunks.expert[sel], noise_level, generator)
+                                                   chunks.expert[sel], noise_level, generator, chunks.demonstrator)
     n = open_loop
     reference = tcp_after(model, chunks.q, chunks.expert[:, :n, :GRIPPER], chunks.dt)
     moved = tcp_after(model, chunks.q[idx], refined[:, :n, :GRIPPER], chunks.dt)

@@ -12,7 +12,13 @@ Prediction = Literal["epsilon", "sample"]
 
 #: What a checkpoint written before a field existed was trained with.
 LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "clip_sample": 1.0,
-                 "action_representation": "velocity"}
+                 "action_representation": "velocity", "demonstrator_conditioning": False}
+
+#: Who made a training episode's actions (a dataset folder's manifest says which:
+#: `sim dataset --demonstrator`): "expert", a robot-native controller (the scripted
+#: experts, teleoperation), or "person", a person's hand retargeted to the gripper.
+#: The first is what a policy without a demonstrator is told.
+DEMONSTRATORS: tuple[str, ...] = ("expert", "person")
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,13 @@ class PolicyConfig:
             p_i = dt sum_{j<=i} v_j). The normalizer statistics, the training targets
             and refinement's noising live in that representation; sample/refine take
             and return velocity chunks either way.
+        demonstrator_conditioning: the network is also told who made the chunk
+            (`DEMONSTRATORS`): one learned vector per demonstrator, added to the
+            projected prompt embedding. A prior trained on a robot expert's data and a
+            person's together can then keep the two ways of doing a task apart: the
+            base policy asks for the expert's, DemoDiffusion's refinement of a human
+            demonstration for the person's (`refine`). False (the default, and every
+            checkpoint written before the field) conditions on nothing of the kind.
         down_dims: channel widths of the U-Net levels.
         kernel_size: 1-D convolution kernel.
         n_groups: GroupNorm groups.
@@ -71,6 +84,7 @@ class PolicyConfig:
     prediction: str = "epsilon"
     clip_sample: float = 5.0
     action_representation: str = "velocity"
+    demonstrator_conditioning: bool = False
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 3
     n_groups: int = 8
@@ -105,6 +119,8 @@ class PolicyConfig:
             raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":
             raise ValidationError("inference_steps: more DDIM steps than training timesteps")
+        if not isinstance(self.demonstrator_conditioning, bool):
+            raise ValidationError(f"demonstrator_conditioning: {self.demonstrator_conditioning!r}, expected true or false")
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
         if any(d % self.n_groups for d in self.down_dims):
             raise ValidationError(f"down_dims {self.down_dims} must be multiples of n_groups {self.n_groups}")
@@ -143,6 +159,9 @@ CONFIGS: dict[str, PolicyConfig] = {
     # The network-size lever (README "Refinement fidelity"): every U-Net level 1.5x as
     # wide, 2.25x the parameters (7.0M; a 26 MB checkpoint, over the bundled prior's 20 MB).
     "default-wide": PolicyConfig(name="default-wide", down_dims=(96, 192, 384)),
+    # The demonstrator lever (docs/protocol.md, amendment 5): the default network, also
+    # told whether a chunk is a robot expert's or a retargeted person's.
+    "default-demonstrator": PolicyConfig(name="default-demonstrator", demonstrator_conditioning=True),
 }
 
 

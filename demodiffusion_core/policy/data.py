@@ -3,7 +3,9 @@
 Each control step t of each episode gives one sample: the observation features of
 steps t - n_obs + 1 .. t (the first repeated before the start), and the action chunk
 t .. t + H - 1. Past the end the chunk holds still: zero joint velocities, the last
-gripper command. The prompt is kept as an index into the dataset's prompt list.
+gripper command. The prompt is kept as an index into the dataset's prompt list, and
+who made the episode's actions as an index into `DEMONSTRATORS` (from the folder's
+manifest, `generation.demonstrator`; "expert" where it names none, e.g. teleoperation).
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from typing import Sequence
 import numpy as np
 
 from demodiffusion_core.errors import DemoFormatError
+from demodiffusion_core.policy.config import DEMONSTRATORS
 from demodiffusion_core.policy.features import history, observation_vector
 
 
@@ -26,7 +29,8 @@ class TrainingWindows:
     """Attributes:
     obs: (M, n_obs, 28) float64; actions: (M, H, 8) float64; prompt_index: (M,) int;
     prompts: the distinct prompts; dataset_hash: sha256 of the episode files;
-    tasks: the distinct task names of the episodes (sorted).
+    tasks: the distinct task names of the episodes (sorted);
+    demonstrator_index: (M,) int index into `DEMONSTRATORS` (None: all "expert").
     """
 
     obs: np.ndarray
@@ -35,6 +39,7 @@ class TrainingWindows:
     prompts: tuple[str, ...]
     dataset_hash: str
     tasks: tuple[str, ...] = ()
+    demonstrator_index: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -64,11 +69,24 @@ def action_chunks(actions: np.ndarray, horizon: int) -> np.ndarray:
     return padded[idx]
 
 
+def dataset_demonstrator(data_dir: Path) -> str:
+    """Who made the actions of a dataset folder's episodes, from its manifest."""
+    generation = json.loads((Path(data_dir) / "manifest.json").read_text()).get("generation") or {}
+    who = generation.get("demonstrator", DEMONSTRATORS[0])
+    if who not in DEMONSTRATORS:
+        raise DemoFormatError(f"{data_dir}: manifest names demonstrator {who!r}, expected one of {', '.join(DEMONSTRATORS)}")
+    return who
+
+
+def _dirs(data_dirs: str | Path | Sequence[str | Path]) -> list[Path]:
+    return [Path(data_dirs)] if isinstance(data_dirs, (str, os.PathLike)) else [Path(d) for d in data_dirs]
+
+
 def dataset_files(data_dirs: str | Path | Sequence[str | Path]) -> list[Path]:
     """The episode files of one dataset folder, or of several in the order given
     (each folder's files sorted), e.g. a scripted expert's and a person's datasets of
     the same tasks. A folder named twice is an error: its episodes would count double."""
-    dirs = [Path(data_dirs)] if isinstance(data_dirs, (str, os.PathLike)) else [Path(d) for d in data_dirs]
+    dirs = _dirs(data_dirs)
     if not dirs:
         raise DemoFormatError("data: no dataset folder given, expected at least one")
     seen = Counter(d.resolve() for d in dirs)
@@ -83,8 +101,9 @@ def load_windows(data_dir: str | Path | Sequence[str | Path], horizon: int, n_ob
 
     With one folder the windows and `dataset_hash` are those of that folder alone."""
     files = dataset_files(data_dir)
+    who = {f: DEMONSTRATORS.index(dataset_demonstrator(d)) for d in _dirs(data_dir) for f in episode_files(d)}
     digest = hashlib.sha256()
-    obs, acts, pidx, prompts, tasks = [], [], [], [], set()
+    obs, acts, pidx, didx, prompts, tasks = [], [], [], [], [], set()
     for f in files:
         digest.update(f.read_bytes())
         with np.load(f, allow_pickle=False) as z:
@@ -97,5 +116,6 @@ def load_windows(data_dir: str | Path | Sequence[str | Path], horizon: int, n_ob
         obs.append(np.stack([history(frames, t, n_obs_steps) for t in range(len(frames))]))
         acts.append(action_chunks(actions, horizon))
         pidx.append(np.full(len(frames), prompts.index(prompt)))
+        didx.append(np.full(len(frames), who[f]))
     return TrainingWindows(np.concatenate(obs), np.concatenate(acts), np.concatenate(pidx), tuple(prompts), digest.hexdigest(),
-                           tuple(sorted(tasks)))
+                           tuple(sorted(tasks)), np.concatenate(didx))

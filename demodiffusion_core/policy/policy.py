@@ -12,6 +12,8 @@ every case, so a seed gives the same result whichever way a caller reaches level
 
 Shapes: obs (B, n_obs_steps, obs_dim) raw features (`policy.features`), prompts a
 string or B strings, actions (B, H, 8) raw DROID actions (rad/s, gripper in [0, 1]).
+A policy trained with `config.demonstrator_conditioning` also takes `demonstrator`
+("expert" by default, or "person": `DEMONSTRATORS`); any other policy ignores it.
 Whatever `config.action_representation` the network models internally (velocity or
 position chunks, `policy.action_space`), these public chunks are velocity chunks.
 """
@@ -26,7 +28,7 @@ from torch import nn
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.action_space import from_model_space, to_model_space
-from demodiffusion_core.policy.config import PolicyConfig
+from demodiffusion_core.policy.config import DEMONSTRATORS, PolicyConfig
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.schedules import (
     cosine_alphas_cumprod,
@@ -74,6 +76,9 @@ class DiffusionPolicy(nn.Module):
             config.n_groups,
             config.step_embed_dim,
         )
+        # Only when conditioned (so checkpoints written before the field load unchanged),
+        # and made after the network, whose initial weights stay those of the same seed.
+        self.demonstrator_embed = nn.Embedding(len(DEMONSTRATORS), config.text_dim) if config.demonstrator_conditioning else None
         self.register_buffer("alphas_cumprod", cosine_alphas_cumprod(config.train_timesteps), persistent=False)
 
     # ---------------------------------------------------------------- conditioning
@@ -90,15 +95,30 @@ class DiffusionPolicy(nn.Module):
                 self.prompt_embeddings[p] = e
         return torch.from_numpy(np.stack([self.prompt_embeddings[p] for p in prompts]))
 
-    def condition(self, obs_norm: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
-        """(B, n_obs, D) normalized observations and (B, 384) text -> (B, cond_dim)."""
-        return torch.cat([obs_norm.flatten(1), self.text_proj(text)], dim=-1)
+    def condition(self, obs_norm: torch.Tensor, text: torch.Tensor, demonstrator: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, n_obs, D) normalized observations, (B, 384) text and (B,) demonstrator
+        indices into `DEMONSTRATORS` (None: all "expert"; unused without
+        `config.demonstrator_conditioning`) -> (B, cond_dim)."""
+        prompt = self.text_proj(text)
+        if self.demonstrator_embed is not None:
+            if demonstrator is None:
+                demonstrator = torch.zeros(len(text), dtype=torch.long)
+            prompt = prompt + self.demonstrator_embed(demonstrator)
+        return torch.cat([obs_norm.flatten(1), prompt], dim=-1)
+
+    def demonstrator_indices(self, demonstrator: str, batch: int) -> torch.Tensor:
+        """(B,) index of `demonstrator` in `DEMONSTRATORS`, checked."""
+        if demonstrator not in DEMONSTRATORS:
+            raise ValidationError(f"demonstrator: {demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
+        return torch.full((batch,), DEMONSTRATORS.index(demonstrator), dtype=torch.long)
 
     # ---------------------------------------------------------------- training
 
-    def loss(self, obs_norm: torch.Tensor, text: torch.Tensor, actions_norm: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """Mean squared error of the objective on a normalized batch."""
-        cond = self.condition(obs_norm, text)
+    def loss(self, obs_norm: torch.Tensor, text: torch.Tensor, actions_norm: torch.Tensor, generator: torch.Generator,
+             demonstrator: torch.Tensor | None = None) -> torch.Tensor:
+        """Mean squared error of the objective on a normalized batch (`demonstrator`:
+        (B,) indices, see `condition`)."""
+        cond = self.condition(obs_norm, text, demonstrator)
         eps = torch.randn(actions_norm.shape, generator=generator)
         B = actions_norm.shape[0]
         if self.config.objective == "ddim":
@@ -141,6 +161,7 @@ class DiffusionPolicy(nn.Module):
         init_actions: np.ndarray | None = None,
         noise_level: float = 1.0,
         generator: torch.Generator | None = None,
+        demonstrator: str = DEMONSTRATORS[0],
     ) -> np.ndarray:
         """Sample (B, H, 8) action chunks; see the module docstring.
 
@@ -150,12 +171,15 @@ class DiffusionPolicy(nn.Module):
             init_actions: (B, H, 8) raw chunk to start from (needed when k < 1).
             noise_level: k = s*/S in [0, 1].
             generator: torch generator for the noise (reproducible results).
+            demonstrator: whose way of doing the task to sample ("expert" or
+                "person"); only a policy with `config.demonstrator_conditioning` uses it.
 
         Returns:
             (B, H, 8) float64 raw actions, gripper clipped to [0, 1].
         """
         k = check_unit_interval("noise_level", noise_level)
         obs, init_actions = self._check_inputs(obs, init_actions)
+        who = self.demonstrator_indices(demonstrator, len(obs))
         if k < 1 and init_actions is None:
             raise ValidationError(f"init_actions: required when noise_level < 1 (got {k})")
         c = self.config
@@ -164,7 +188,7 @@ class DiffusionPolicy(nn.Module):
         n = steps_for_noise_level(k, c.inference_steps)
         if n == 0:
             return init_actions.copy()
-        cond = self.condition(torch.from_numpy(self.obs_normalizer.normalize(obs)).float(), self.embed_prompts(prompts, B))
+        cond = self.condition(torch.from_numpy(self.obs_normalizer.normalize(obs)).float(), self.embed_prompts(prompts, B), who)
         a = None if n == c.inference_steps else torch.from_numpy(self.normalize_actions(init_actions)).float()
         x = self._denoise(eps, a, n, cond)
         out = from_model_space(self.action_normalizer.denormalize(x.double().numpy()), c.action_representation)

@@ -25,7 +25,7 @@ from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.action_space import to_model_space
 from demodiffusion_core.policy.checkpoint import save_checkpoint
-from demodiffusion_core.policy.config import PolicyConfig
+from demodiffusion_core.policy.config import DEMONSTRATORS, PolicyConfig
 from demodiffusion_core.policy.data import TrainingWindows, load_windows
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.policy import DiffusionPolicy
@@ -153,11 +153,13 @@ def train(
     actions = torch.from_numpy(policy.normalize_actions(windows.actions)).float()
     text = torch.from_numpy(np.stack([policy.prompt_embeddings[p] for p in windows.prompts]))
     prompt_index = torch.from_numpy(windows.prompt_index).long()
+    demonstrator = (torch.from_numpy(windows.demonstrator_index).long() if windows.demonstrator_index is not None
+                    else torch.zeros(len(windows), dtype=torch.long))
     policy.train()
     window_losses: list[float] = []
     while step < config.train_steps:
         idx = torch.randint(0, len(windows), (config.batch_size,), generator=generator)
-        loss = policy.loss(obs[idx], text[prompt_index[idx]], actions[idx], generator)
+        loss = policy.loss(obs[idx], text[prompt_index[idx]], actions[idx], generator, demonstrator[idx])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -179,7 +181,9 @@ def train(
                         "step": step, "seconds": seconds}
             atomic_write(state_path, lambda f: torch.save(snapshot, f))
     seconds = elapsed_before + time.perf_counter() - start_time
+    who = np.bincount(demonstrator.numpy(), minlength=len(DEMONSTRATORS))
     record = {"steps": step, "seconds": seconds, "losses": [list(x) for x in losses], "examples": len(windows),
+              "examples_per_demonstrator": {d: int(n) for d, n in zip(DEMONSTRATORS, who)},
               "training_tasks": list(windows.tasks), "init": str(init) if init else None}
     save_checkpoint(ema, out, dataset_hash=windows.dataset_hash, train_record=record)
     state_path.unlink(missing_ok=True)

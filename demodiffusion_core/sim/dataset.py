@@ -79,12 +79,12 @@ import numpy as np
 
 from demodiffusion_core.atomic import atomic_write
 from demodiffusion_core.errors import DemoFormatError, ValidationError
+from demodiffusion_core.policy.config import DEMONSTRATORS
 from demodiffusion_core.sim.episodes import STREAMS, EpisodeJob, ExpertEpisode, imap_many, lost_job, run_job
 from demodiffusion_core.sim.task import OBJECT_STATE_DIM, Task
 from demodiffusion_core.version import code_version
 
 FORMAT = "demodiffusion-sim-dataset"
-DEMONSTRATORS: tuple[str, ...] = ("expert", "person")
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 EPISODES_DIR = "episodes"
