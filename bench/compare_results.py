@@ -27,6 +27,7 @@ import json
 from pathlib import Path
 
 from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference
+from demodiffusion_core.version import code_version
 
 
 def episodes(run: Path, method: str, k: float | None = None) -> dict[str, list[bool]]:
@@ -106,11 +107,11 @@ def main() -> None:
         print(plot_pooled_priors(pooled, args.plot, title=args.title))
         return
     if args.pool:
-        print(json.dumps(pool(args.runs), indent=1))
+        print(json.dumps(pool(args.runs) | {"code_version": code_version()}, indent=1))
         return
     if len(args.runs) != 2:
         p.error(f"expected RUN_A RUN_B (2 runs), got {len(args.runs)}; --pool takes any number")
-    print(json.dumps(compare(args.runs[0], args.runs[1]), indent=1))
+    print(json.dumps(compare(args.runs[0], args.runs[1]) | {"code_version": code_version()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -18,12 +18,16 @@ import time
 
 import numpy as np
 
+from demodiffusion_core.version import code_version
+
 LEVELS = (0.1, 0.2, 0.4)
 
 
-def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int, tasks: tuple[str, ...] | None = None):
+def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int, tasks: tuple[str, ...] | None = None,
+                demonstrator: str = "person"):
     """FidelityChunks of every re-plan of the kinematic executions of the task demos
-    (`tasks`, default the eight paper tasks)."""
+    (`tasks`, default the eight paper tasks); `demonstrator`: who a prior conditioned
+    on it is told made them (a person: the demos are the person-like human's)."""
     from demodiffusion_core.evaluation.fidelity import FidelityChunks
     from demodiffusion_core.evaluation.harness import task_demo
     from demodiffusion_core.policy.features import history
@@ -53,10 +57,10 @@ def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int, tas
                 names.append(name)
                 step += len(record.executed)
     return FidelityChunks(np.stack(obs), tuple(prompts), np.stack(chunks), np.stack(q), 1.0 / float(rate), tuple(names),
-                          demonstrator="person")
+                          demonstrator=demonstrator)
 
 
-def run(checkpoints: list[str | None], scenes: int, base_seed: int) -> dict:
+def run(checkpoints: list[str | None], scenes: int, base_seed: int, demonstrator: str = "person") -> dict:
     import torch
 
     from demodiffusion_core.evaluation.fidelity import measure_level
@@ -69,8 +73,9 @@ def run(checkpoints: list[str | None], scenes: int, base_seed: int) -> dict:
     if len(shape) != 1:
         raise SystemExit(f"checkpoints: observation steps / horizons {sorted(shape)}, expected one for all")
     n_obs, horizon = shape.pop()
-    chunks = demo_chunks(scenes, base_seed, n_obs, horizon)
-    out: dict = {"scenes_per_task": scenes, "base_seed": base_seed, "chunks": len(chunks), "checkpoints": {}}
+    chunks = demo_chunks(scenes, base_seed, n_obs, horizon, demonstrator=demonstrator)
+    out: dict = {"scenes_per_task": scenes, "base_seed": base_seed, "chunks": len(chunks), "demonstrator": demonstrator,
+                 "checkpoints": {}}
     for name, policy in zip(checkpoints, policies):
         levels = {}
         for k in LEVELS:
@@ -79,6 +84,7 @@ def run(checkpoints: list[str | None], scenes: int, base_seed: int) -> dict:
                               "gripper_flip_fraction": r.gripper_flip_fraction, "per_task_median_mm": dict(r.per_task_median_mm)}
         out["checkpoints"][name or "bundled"] = levels
     out["seconds"] = time.perf_counter() - start
+    out["code_version"] = code_version()
     return out
 
 
@@ -87,11 +93,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", action="append", help="policy checkpoint (repeatable; default: the bundled prior)")
     parser.add_argument("--scenes", type=int, default=4, help="evaluation scenes per task (default 4)")
     parser.add_argument("--base-seed", type=int, default=31000, help="first eval seed (default 31000)")
+    parser.add_argument("--demonstrator", choices=("person", "expert"), default="person",
+                        help="who a prior trained with demonstrator conditioning is told made the chunks "
+                             "(default person; other priors ignore it)")
     parser.add_argument("--json", action="store_true", help="print JSON")
     args = parser.parse_args(argv)
     if args.scenes < 1:
         parser.error(f"--scenes {args.scenes}: expected >= 1")
-    result = run(args.checkpoint or [None], args.scenes, args.base_seed)
+    result = run(args.checkpoint or [None], args.scenes, args.base_seed, args.demonstrator)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0

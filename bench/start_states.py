@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from demodiffusion_core.version import code_version
+
 
 def run(checkpoint: str | None, tasks: list[str], seeds: int, base_seed: int) -> dict:
     import torch
@@ -59,6 +61,7 @@ def run(checkpoint: str | None, tasks: list[str], seeds: int, base_seed: int) ->
     for mode in ("protocol_start", "ready_start"):
         out[mode] = float(np.mean([t[mode] for t in out["tasks"].values()]))
     out["seconds"] = time.perf_counter() - start
+    out["code_version"] = code_version()
     return out
 
 

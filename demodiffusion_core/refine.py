@@ -12,9 +12,10 @@ kinematic baseline); k = 1 is the base policy exactly. The noising and the rever
 steps are the policy's own (`DiffusionPolicy.sample`), so no sampling loop is copied.
 
 A prior trained with demonstrator conditioning (`PolicyConfig.demonstrator_conditioning`)
-is told whose chunk it refines: "person" by default, since DemoDiffusion refines a
-retargeted human demonstration; k = 1 is then that policy's sample for the same
-demonstrator. Any other prior, remote ones included, is called exactly as before.
+is told whose chunk it refines: by default "person" below k = 1, since DemoDiffusion
+refines a retargeted human demonstration, and "expert" at k = 1, where nothing of the
+demonstration is left and the policy acts alone as its own default, so k = 1 stays the
+base policy exactly. Any other prior, remote ones included, is called as before.
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ def refine(
     retargeted: np.ndarray,
     noise_level: float,
     generator: torch.Generator | None = None,
-    demonstrator: str = "person",
+    demonstrator: str | None = None,
 ) -> np.ndarray:
     """Refine retargeted chunk(s) at noise level k.
 
@@ -48,7 +49,8 @@ def refine(
         noise_level: k = s*/S in [0, 1].
         generator: torch generator of the noise eps.
         demonstrator: who made the retargeted chunk (`policy.config.DEMONSTRATORS`),
-            for a prior conditioned on it; ignored by any other.
+            for a prior conditioned on it; ignored by any other. None: "person"
+            for k < 1, "expert" (the base policy's default) at k = 1.
 
     Returns:
         Refined actions, same shape as `retargeted`.
@@ -61,6 +63,8 @@ def refine(
         raise ValidationError(f"retargeted: shape {chunk.shape}, expected (B, {want[0]}, {want[1]}) or {want}")
     if not np.all(np.isfinite(chunk)):
         raise ValidationError("retargeted: non-finite values, expected a finite action chunk")
+    if demonstrator is None:
+        demonstrator = DEMONSTRATORS[0] if k == 1.0 else "person"
     if demonstrator not in DEMONSTRATORS:
         raise ValidationError(f"demonstrator: {demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
     if k == 0.0:
