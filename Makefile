@@ -10,7 +10,7 @@ OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
 
-.PHONY: install studio demo test bench policy policy-tasktrained policy-tasktrained-ready levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -73,6 +73,16 @@ policy: install
 		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
 	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) $(PERSON_DATASET) \
 		--out demodiffusion_core/data/policy-default.ckpt --threads 1 --loss-plot docs/policy-loss.png --resume
+
+# The demonstrator lever (docs/protocol.md, amendment 5; not bundled): the bundled recipe on
+# the same two datasets, also told who made each chunk (the experts' or the person's).
+PRIOR_DEMONSTRATOR := recordings/policy-demonstrator.ckpt
+policy-demonstrator: install
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
+		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+	$(VENV)/bin/demodiffusion train --config default-demonstrator --data $(DATASET) $(PERSON_DATASET) \
+		--out $(PRIOR_DEMONSTRATOR) --threads 1 --resume
 
 # The previous bundled prior (the experts' family data alone, amendment 1's recipe: the
 # train command above with --data $(DATASET) only), kept as a comparison row; taken from git.

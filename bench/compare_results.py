@@ -15,6 +15,11 @@ k rule is read on the pooled base-policy outcomes (k = 0.2 where it never succee
 evaluated k are reported with 95 % intervals, with the paired differences from
 kinematic (docs/protocol.md, amendment 2).
 
+`python -m bench.compare_results --pool RUN [RUN ...] --against RUN [RUN ...]`: two priors'
+runs on the same scene sets (given in the same order), each pooled with its own rule as
+above; the first's DemoDiffusion (rule) against the second's, paired by scene, with the
+first's kinematic checked to match the second's one for one (docs/protocol.md, amendment 5).
+
 `python -m bench.compare_results --plot PNG POOLED.json [POOLED.json ...] [--labels A,B] [--title T]`:
 draws pooled summaries (the JSON that --pool prints) of priors run on the same scenes side
 by side, per task (`evaluation.eval_plots.plot_pooled_priors`).
@@ -40,28 +45,54 @@ def episodes(run: Path, method: str, k: float | None = None) -> dict[str, list[b
     return out
 
 
+def pooled(runs: list[Path], method: str, k: float | None = None) -> dict[str, list[bool]]:
+    """task -> outcomes of `method` (at k) over `runs`, run by run in eval-seed order."""
+    parts = [episodes(run, method, k) for run in runs]
+    return {t: [o for part in parts for o in part[t]] for t in parts[0]}
+
+
+def pooled_rule(runs: list[Path]) -> tuple[dict[str, float], dict[str, list[bool]]]:
+    """The paper's k per task read on the pooled base policy, and DemoDiffusion's pooled
+    outcomes at that k."""
+    rule_k = {t: 0.2 if not any(v) else 0.4 for t, v in pooled(runs, "policy", 1.0).items()}
+    by_k = {k: pooled(runs, "demodiffusion", k) for k in set(rule_k.values())}
+    return rule_k, {t: by_k[k][t] for t, k in rule_k.items()}
+
+
 def pool(runs: list[Path]) -> dict:
     """The pooled summary of `runs` (see the module docstring)."""
-    def pooled(method: str, k: float | None = None) -> dict[str, list[bool]]:
-        parts = [episodes(run, method, k) for run in runs]
-        return {t: [o for part in parts for o in part[t]] for t in parts[0]}
-
     def summary(o: dict[str, list[bool]]) -> dict:
         return {"success_rate": sum(sum(v) / len(v) for v in o.values()) / len(o), "ci95": list(bootstrap_average(o)),
                 "per_task": {t: sum(v) / len(v) for t, v in o.items()}}
 
     levels = sorted({float(r["noise_level"]) for run in runs for r in csv.DictReader((run / "episodes.csv").open())
                      if r["method"] == "demodiffusion"})
-    kinematic, policy = pooled("kinematic", 0.0), pooled("policy", 1.0)
-    by_k = {k: pooled("demodiffusion", k) for k in levels}
-    rule_k = {t: 0.2 if not any(v) else 0.4 for t, v in policy.items()}
-    rule = {t: by_k[rule_k[t]][t] for t in policy}
+    kinematic, policy = pooled(runs, "kinematic", 0.0), pooled(runs, "policy", 1.0)
+    by_k = {k: pooled(runs, "demodiffusion", k) for k in levels}
+    rule_k, rule = pooled_rule(runs)
     result = {"runs": [str(r) for r in runs], "episodes_per_task": len(next(iter(kinematic.values()))),
               "kinematic": summary(kinematic), "policy": summary(policy), "rule_k": rule_k,
               "demodiffusion_rule": summary(rule), "demodiffusion": {str(k): summary(o) for k, o in by_k.items()}}
     for name, o in [("demodiffusion_rule", rule)] + [(f"demodiffusion_{k}", by_k[k]) for k in levels]:
         d, lo, hi = bootstrap_difference(o, kinematic)
         result[f"{name}_minus_kinematic"] = {"difference": d, "ci95": [lo, hi]}
+    return result
+
+
+def compare_pooled(runs_a: list[Path], runs_b: list[Path]) -> dict:
+    """Prior A's pooled DemoDiffusion (its own rule) against prior B's, and against the
+    kinematic baseline, paired by scene (see the module docstring)."""
+    if len(runs_a) != len(runs_b):
+        raise ValueError(f"{len(runs_a)} runs against {len(runs_b)}, expected the same scene sets on both sides")
+    kinematic_a, kinematic_b = pooled(runs_a, "kinematic", 0.0), pooled(runs_b, "kinematic", 0.0)
+    if kinematic_a != kinematic_b:
+        raise ValueError("kinematic outcomes differ between the two sides: not the same scenes (or runs out of order)")
+    (k_a, a), (k_b, b) = pooled_rule(runs_a), pooled_rule(runs_b)
+    result = {"a": [str(r) for r in runs_a], "b": [str(r) for r in runs_b], "episodes_per_task": len(next(iter(a.values()))),
+              "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": True}
+    for name, ref in (("a_minus_b_demodiffusion_rule", b), ("a_rule_minus_kinematic", kinematic_b)):
+        d, lo, hi = bootstrap_difference(a, ref)
+        result[name] = {"difference": d, "ci95": [lo, hi]}
     return result
 
 
@@ -92,6 +123,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path, nargs="+", help="RUN_A RUN_B, or with --pool one or more runs")
     p.add_argument("--pool", action="store_true", help="pool the runs' episodes (disjoint scenes, same methods)")
+    p.add_argument("--against", type=Path, nargs="+", metavar="RUN",
+                   help="with --pool: another prior's runs on the same scene sets, in the same order")
     p.add_argument("--plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of priors on the "
                    "same scenes: draw them side by side per task")
     p.add_argument("--labels", help="with --plot: comma-separated names of the priors (default: the file names)")
@@ -105,6 +138,14 @@ def main() -> None:
             p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
         pooled = {label: json.loads(r.read_text()) for label, r in zip(labels, args.runs)}
         print(plot_pooled_priors(pooled, args.plot, title=args.title))
+        return
+    if args.against and not args.pool:
+        p.error("--against needs --pool")
+    if args.pool and args.against:
+        try:
+            print(json.dumps(compare_pooled(args.runs, args.against) | {"code_version": code_version()}, indent=1))
+        except ValueError as exc:
+            p.error(str(exc))
         return
     if args.pool:
         print(json.dumps(pool(args.runs) | {"code_version": code_version()}, indent=1))

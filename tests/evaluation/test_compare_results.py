@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.compare_results import compare, outcomes, pool
+from bench.compare_results import compare, compare_pooled, outcomes, pool
 
 FIELDS = ["task", "method", "noise_level", "seed_group", "eval_seed", "success", "steps", "seconds", "error"]
 
@@ -81,3 +81,26 @@ def test_pooled_priors_plot_draws_each_priors_pooled_rates(tmp_path: Path) -> No
     assert values["A / DemoDiffusion (paper's k)"].tolist() == [100.0, 100.0, 100.0]  # t at 0.2, u at 0.4
     path = plot_pooled_priors({"A": a}, tmp_path / "p.png")
     assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_two_priors_pooled_each_with_its_own_rule(tmp_path: Path) -> None:
+    """Prior A's base policy succeeds on t in its second set (pooled k = 0.4 for t), prior
+    B's never (k = 0.2); the paired difference of their rule outcomes is exact here."""
+    def rows(seed: int, policy_t: bool, dd: dict[float, bool]) -> list[tuple[str, str, float, int, bool]]:
+        return [("t", "kinematic", 0.0, seed, False), ("t", "policy", 1.0, seed, policy_t),
+                ("t", "demodiffusion", 0.2, seed, dd[0.2]), ("t", "demodiffusion", 0.4, seed, dd[0.4])]
+    a = [_run(tmp_path / "a1", {"t": 0.2}, rows(10, False, {0.2: False, 0.4: True})),
+         _run(tmp_path / "a2", {"t": 0.4}, rows(20, True, {0.2: False, 0.4: True}))]
+    b = [_run(tmp_path / "b1", {"t": 0.2}, rows(10, False, {0.2: False, 0.4: True})),
+         _run(tmp_path / "b2", {"t": 0.2}, rows(20, False, {0.2: True, 0.4: True}))]
+    r = compare_pooled(a, b)
+    assert r["a_rule_k"] == {"t": 0.4} and r["b_rule_k"] == {"t": 0.2}
+    # A at 0.4: [True, True]; B at 0.2: [False, True] -> +0.5; kinematic [False, False] -> +1.0.
+    assert r["a_minus_b_demodiffusion_rule"]["difference"] == pytest.approx(0.5)
+    assert r["a_rule_minus_kinematic"]["difference"] == pytest.approx(1.0)
+    assert r["a_rule_minus_kinematic"]["ci95"] == pytest.approx([1.0, 1.0])
+    with pytest.raises(ValueError, match="same scene sets"):
+        compare_pooled(a, b[:1])
+    other = _run(tmp_path / "other", {"t": 0.2}, [("t", "kinematic", 0.0, 20, True)] + rows(20, False, {0.2: True, 0.4: True})[1:])
+    with pytest.raises(ValueError, match="kinematic outcomes differ"):
+        compare_pooled(a, [b[0], other])
