@@ -144,7 +144,7 @@ levers-wide: install $(PRIOR_EXPERT)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-4 (about 4 hours on 2 cores with the ablation
+# docs/protocol.md and its amendments 1-5 (about 5 hours on 2 cores with the ablation
 # priors' datasets and trainings); each results file records the commit it came from.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
@@ -239,6 +239,25 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) \
 		--checkpoint recordings/policy-tasktrained.ckpt --checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
 		--json > docs/results/demo-fidelity.json
+	# Amendment 5: the demonstrator-conditioned generalist beside the bundled one on fresh sets 91000 and 101000.
+	$(MAKE) policy-demonstrator
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --json > docs/results/fidelity-demonstrator.json
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --checkpoint demodiffusion_core/data/policy-default.ckpt \
+		--json > docs/results/demo-fidelity-demonstrator.json
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --demonstrator expert --json \
+		> docs/results/demo-fidelity-demonstrator-told-expert.json
+	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 91000 --out docs/results/fresh-demonstrator
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 91000 --out docs/results/fresh-mixed-4
+	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+		--seed 101000 --out docs/results/fresh-demonstrator-2
+	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 101000 --out docs/results/fresh-mixed-5
+	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
+		> docs/results/fresh-demonstrator-pooled.json
+	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 \
+		> docs/results/fresh-mixed-45-pooled.json
+	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
+		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 > docs/results/fresh-demonstrator-paired.json
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
