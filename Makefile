@@ -9,6 +9,9 @@ DEMO   := demodiffusion_core/data/closelaptop_righthand_3d_keypoints.npy
 OUT    := recordings/closelaptop
 # The locked versions CI tested (README "Updating the lock"); every install below uses it.
 LOCK   := constraints.txt
+# `command $(call keep,FILE)`: the command's output replaces FILE only if the command succeeds
+# (a failed or interrupted run leaves the committed file as it was, not truncated).
+keep    = > $(1).tmp && mv $(1).tmp $(1)
 
 .PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
 
@@ -89,7 +92,7 @@ policy-demonstrator: install
 PRIOR_EXPERT := recordings/policy-generalist-expert.ckpt
 $(PRIOR_EXPERT):
 	@mkdir -p recordings
-	git show e21b618:demodiffusion_core/data/policy-default.ckpt > $@
+	git show e21b618:demodiffusion_core/data/policy-default.ckpt > $@.tmp && mv $@.tmp $@
 
 # The ablation prior "trained on the evaluation tasks": the same recipe on the eight paper
 # tasks' expert data (README "Results"; not bundled). policy-tasktrained-ready is the same
@@ -112,7 +115,7 @@ policy-tasktrained-ready: install
 
 $(PRIOR_READY):
 	@mkdir -p recordings
-	git show de984cc:demodiffusion_core/data/policy-default.ckpt > $@
+	git show de984cc:demodiffusion_core/data/policy-default.ckpt > $@.tmp && mv $@.tmp $@
 
 # The refinement-fidelity levers, one at a time (about an hour on 2 cores).
 levers: install
@@ -151,10 +154,10 @@ levers-wide: install $(PRIOR_EXPERT)
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
 results: install $(PRIOR_READY) $(PRIOR_EXPERT)
-	$(VENV)/bin/demodiffusion bench fidelity --json > docs/results/fidelity-mixed.json
-	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json > docs/results/fidelity-generalist.json
+	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
-		> docs/results/fidelity-generalist-ready.json
+		$(call keep,docs/results/fidelity-generalist-ready.json)
 	# The protocol's run (ready-start generalist) and amendment 1's (a): the start-spread prior, same seeds.
 	$(EVAL) --checkpoint $(PRIOR_READY) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
 		--seed 31000 --out docs/results/protocol --plot docs/results/success-vs-k.png
@@ -169,7 +172,7 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 71000 --out docs/results/fresh-start-2
 	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
-		> docs/results/fresh-pooled.json
+		$(call keep,docs/results/fresh-pooled.json)
 	# Amendment 4: the bundled (mixed) generalist on three fresh sets, the experts-only one beside it on 81000.
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 81000 --out docs/results/fresh-mixed-3
 	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
@@ -177,11 +180,11 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-mixed
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 71000 --out docs/results/fresh-mixed-2
 	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
-		> docs/results/fresh-mixed-pooled.json
+		$(call keep,docs/results/fresh-mixed-pooled.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
-		docs/results/fresh-expert-3 > docs/results/fresh-expert-pooled.json
+		docs/results/fresh-expert-3 $(call keep,docs/results/fresh-expert-pooled.json)
 	$(PY) -m bench.compare_results docs/results/fresh-mixed-3 docs/results/fresh-expert-3 \
-		> docs/results/fresh-mixed-3/paired.json
+		$(call keep,docs/results/fresh-mixed-3/paired.json)
 	$(PY) -m bench.compare_results --plot docs/results/fresh-pooled-priors.png docs/results/fresh-expert-pooled.json \
 		docs/results/fresh-mixed-pooled.json --labels "experts-only generalist,mixed generalist (bundled)" \
 		--title "48 fresh scenes per task (base seeds 61000, 71000, 81000), 95 % intervals on the averages"
@@ -197,24 +200,24 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 		--methods kinematic,demodiffusion --noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 $$2 $$3 \
 		--out docs/results/expert-prior/$$1 || exit 1; done
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
-		--plot docs/results/rollouts-close_laptop.png --json > docs/results/rollouts-close_laptop.json
+		--plot docs/results/rollouts-close_laptop.png --json $(call keep,docs/results/rollouts-close_laptop.json)
 	# The ablation: priors trained on the evaluation tasks, ready-start (protocol seeds) and start-spread (fresh seeds).
 	$(MAKE) policy-tasktrained-ready
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
-		> docs/results/fidelity-tasktrained.json
+		$(call keep,docs/results/fidelity-tasktrained.json)
 	$(EVAL) --checkpoint recordings/policy-tasktrained-ready.ckpt --methods policy,demodiffusion \
 		--noise-levels 0.2,0.4 --seed 31000 --out docs/results/ablation-tasktrained
 	$(PY) -m bench.compare_results docs/results/ablation-tasktrained docs/results/protocol \
-		> docs/results/ablation-tasktrained/paired.json
+		$(call keep,docs/results/ablation-tasktrained/paired.json)
 	$(MAKE) policy-tasktrained
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained.ckpt --json \
-		> docs/results/fidelity-tasktrained-start.json
+		$(call keep,docs/results/fidelity-tasktrained-start.json)
 	$(EVAL) --checkpoint recordings/policy-tasktrained.ckpt --methods policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 61000 --out docs/results/fresh-tasktrained
 	$(PY) -m bench.compare_results docs/results/fresh-tasktrained docs/results/fresh-start \
-		> docs/results/fresh-tasktrained/paired.json
+		$(call keep,docs/results/fresh-tasktrained/paired.json)
 	$(PY) -m bench.compare_results docs/results/fresh-previous docs/results/fresh-start \
-		> docs/results/fresh-previous/paired.json
+		$(call keep,docs/results/fresh-previous/paired.json)
 	# Amendment 3: the upper-bound ablation, a prior trained on the person-like human's strategies.
 	test -f recordings/sim-dataset-person/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper \
 		--demonstrator person --episodes 2000 --seed 0 --out recordings/sim-dataset-person
@@ -223,29 +226,29 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(EVAL) --checkpoint recordings/policy-person.ckpt --methods policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 61000 --out docs/results/fresh-person-prior
 	$(PY) -m bench.compare_results docs/results/fresh-person-prior docs/results/fresh-start \
-		> docs/results/fresh-person-prior/paired.json
+		$(call keep,docs/results/fresh-person-prior/paired.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-person.ckpt --json \
-		> docs/results/fidelity-person.json
+		$(call keep,docs/results/fidelity-person.json)
 	# Start states and fidelity on the person's chunks, for the four priors.
-	$(PY) -m bench.start_states --json > docs/results/start-states-mixed.json
-	$(PY) -m bench.start_states --checkpoint $(PRIOR_EXPERT) --json > docs/results/start-states-generalist.json
-	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json > docs/results/start-states-generalist-ready.json
+	$(PY) -m bench.start_states --json $(call keep,docs/results/start-states-mixed.json)
+	$(PY) -m bench.start_states --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/start-states-generalist.json)
+	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json $(call keep,docs/results/start-states-generalist-ready.json)
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained.ckpt --json \
-		> docs/results/start-states-tasktrained.json
+		$(call keep,docs/results/start-states-tasktrained.json)
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
-		> docs/results/start-states-tasktrained-ready.json
+		$(call keep,docs/results/start-states-tasktrained-ready.json)
 	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt \
-		--checkpoint $(PRIOR_EXPERT) --json > docs/results/demo-fidelity-mixed.json
+		--checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/demo-fidelity-mixed.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) \
 		--checkpoint recordings/policy-tasktrained.ckpt --checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
-		--json > docs/results/demo-fidelity.json
+		--json $(call keep,docs/results/demo-fidelity.json)
 	# Amendment 5: the demonstrator-conditioned generalist beside the bundled one on fresh sets 91000 and 101000.
 	$(MAKE) policy-demonstrator
-	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --json > docs/results/fidelity-demonstrator.json
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --json $(call keep,docs/results/fidelity-demonstrator.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --checkpoint demodiffusion_core/data/policy-default.ckpt \
-		--json > docs/results/demo-fidelity-demonstrator.json
+		--json $(call keep,docs/results/demo-fidelity-demonstrator.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --demonstrator expert --json \
-		> docs/results/demo-fidelity-demonstrator-told-expert.json
+		$(call keep,docs/results/demo-fidelity-demonstrator-told-expert.json)
 	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 91000 --out docs/results/fresh-demonstrator
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 91000 --out docs/results/fresh-mixed-4
@@ -253,11 +256,11 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 		--seed 101000 --out docs/results/fresh-demonstrator-2
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 101000 --out docs/results/fresh-mixed-5
 	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
-		> docs/results/fresh-demonstrator-pooled.json
+		$(call keep,docs/results/fresh-demonstrator-pooled.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 \
-		> docs/results/fresh-mixed-45-pooled.json
+		$(call keep,docs/results/fresh-mixed-45-pooled.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
-		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 > docs/results/fresh-demonstrator-paired.json
+		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-demonstrator-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
