@@ -26,7 +26,7 @@ import torch
 
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.policy.config import DEMONSTRATORS
+from demodiffusion_core.policy.config import DEMONSTRATORS, demonstrator_index
 from demodiffusion_core.policy.policy import DiffusionPolicy
 
 
@@ -65,8 +65,7 @@ def refine(
         raise ValidationError("retargeted: non-finite values, expected a finite action chunk")
     if demonstrator is None:
         demonstrator = DEMONSTRATORS[0] if k == 1.0 else "person"
-    if demonstrator not in DEMONSTRATORS:
-        raise ValidationError(f"demonstrator: {demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
+    demonstrator_index(demonstrator)  # a clear error for a name no prior knows
     if k == 0.0:
         return chunk.copy()
     batch = chunk[None] if single else chunk

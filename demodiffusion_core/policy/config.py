@@ -21,6 +21,13 @@ LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "cli
 DEMONSTRATORS: tuple[str, ...] = ("expert", "person")
 
 
+def demonstrator_index(name: str) -> int:
+    """The index of `name` in `DEMONSTRATORS`; a ValidationError naming it otherwise."""
+    if name not in DEMONSTRATORS:
+        raise ValidationError(f"demonstrator: {name!r}, expected one of {', '.join(DEMONSTRATORS)}")
+    return DEMONSTRATORS.index(name)
+
+
 @dataclass(frozen=True)
 class PolicyConfig:
     """Everything that defines a policy and how it is trained.

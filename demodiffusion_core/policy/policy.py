@@ -28,7 +28,7 @@ from torch import nn
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.action_space import from_model_space, to_model_space
-from demodiffusion_core.policy.config import DEMONSTRATORS, PolicyConfig
+from demodiffusion_core.policy.config import DEMONSTRATORS, PolicyConfig, demonstrator_index
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.schedules import (
     cosine_alphas_cumprod,
@@ -108,9 +108,7 @@ class DiffusionPolicy(nn.Module):
 
     def demonstrator_indices(self, demonstrator: str, batch: int) -> torch.Tensor:
         """(B,) index of `demonstrator` in `DEMONSTRATORS`, checked."""
-        if demonstrator not in DEMONSTRATORS:
-            raise ValidationError(f"demonstrator: {demonstrator!r}, expected one of {', '.join(DEMONSTRATORS)}")
-        return torch.full((batch,), DEMONSTRATORS.index(demonstrator), dtype=torch.long)
+        return torch.full((batch,), demonstrator_index(demonstrator), dtype=torch.long)
 
     # ---------------------------------------------------------------- training
 
