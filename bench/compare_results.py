@@ -20,6 +20,10 @@ runs on the same scene sets (given in the same order), each pooled with its own 
 above; the first's DemoDiffusion (rule) against the second's, paired by scene, with the
 first's kinematic checked to match the second's one for one (docs/protocol.md, amendment 5).
 
+`python -m bench.compare_results --identical RUN_A RUN_B`: the same eval command run twice
+(e.g. at two commits); reports whether every episode's success and step count match, with
+the commits each run recorded (`make results` reproducibility, README "Results").
+
 `python -m bench.compare_results --plot PNG POOLED.json [POOLED.json ...] [--labels A,B] [--title T]`:
 draws pooled summaries (the JSON that --pool prints) of priors run on the same scenes side
 by side, per task (`evaluation.eval_plots.plot_pooled_priors`).
@@ -96,6 +100,18 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path]) -> dict:
     return result
 
 
+def identical(run_a: Path, run_b: Path) -> dict:
+    """Whether two runs of one eval command agree episode by episode (see the module docstring)."""
+    def rows(run: Path) -> dict[tuple, tuple]:
+        return {(r["task"], r["method"], float(r["noise_level"]), int(r["eval_seed"])): (r["success"], int(r["steps"]), r["error"])
+                for r in csv.DictReader((run / "episodes.csv").open())}
+    a, b = rows(run_a), rows(run_b)
+    differing = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    version = lambda run: json.loads((run / "results.json").read_text()).get("code_version")  # noqa: E731
+    return {"a": str(run_a), "b": str(run_b), "a_code_version": version(run_a), "b_code_version": version(run_b),
+            "episodes": len(a), "identical": not differing, "differing": [list(k) for k in differing[:20]]}
+
+
 def outcomes(run: Path, method: str, rule: bool) -> dict[str, list[bool]]:
     """task -> outcomes in eval-seed order of `method` in `run` (DemoDiffusion at the run's rule k)."""
     k_of = {p["task"]: p["rule_k"] for p in json.loads((run / "results.json").read_text())["paper_rule"]}
@@ -123,6 +139,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path, nargs="+", help="RUN_A RUN_B, or with --pool one or more runs")
     p.add_argument("--pool", action="store_true", help="pool the runs' episodes (disjoint scenes, same methods)")
+    p.add_argument("--identical", action="store_true", help="RUN_A RUN_B: one eval command run twice; do they agree "
+                   "episode by episode?")
     p.add_argument("--against", type=Path, nargs="+", metavar="RUN",
                    help="with --pool: another prior's runs on the same scene sets, in the same order")
     p.add_argument("--plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of priors on the "
@@ -152,6 +170,9 @@ def main() -> None:
         return
     if len(args.runs) != 2:
         p.error(f"expected RUN_A RUN_B (2 runs), got {len(args.runs)}; --pool takes any number")
+    if args.identical:
+        print(json.dumps(identical(args.runs[0], args.runs[1]), indent=1))
+        return
     print(json.dumps(compare(args.runs[0], args.runs[1]) | {"code_version": code_version()}, indent=1))
 
 

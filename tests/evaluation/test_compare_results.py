@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.compare_results import compare, compare_pooled, outcomes, pool
+from bench.compare_results import compare, compare_pooled, identical, outcomes, pool
 
 FIELDS = ["task", "method", "noise_level", "seed_group", "eval_seed", "success", "steps", "seconds", "error"]
 
@@ -104,3 +104,13 @@ def test_two_priors_pooled_each_with_its_own_rule(tmp_path: Path) -> None:
     other = _run(tmp_path / "other", {"t": 0.2}, [("t", "kinematic", 0.0, 20, True)] + rows(20, False, {0.2: True, 0.4: True})[1:])
     with pytest.raises(ValueError, match="kinematic outcomes differ"):
         compare_pooled(a, [b[0], other])
+
+
+def test_identical_compares_two_runs_episode_by_episode(tmp_path: Path) -> None:
+    rows = [("t", "kinematic", 0.0, 10, True), ("t", "policy", 1.0, 10, False)]
+    a = _run(tmp_path / "a", {"t": 0.2}, rows)
+    b = _run(tmp_path / "b", {"t": 0.2}, rows[::-1])  # row order does not matter
+    c = _run(tmp_path / "c", {"t": 0.2}, [rows[0], ("t", "policy", 1.0, 10, True)])
+    assert identical(a, b)["identical"] and identical(a, b)["episodes"] == 2
+    r = identical(a, c)
+    assert not r["identical"] and r["differing"] == [["t", "policy", 1.0, 10]]
