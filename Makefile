@@ -261,6 +261,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 		$(call keep,docs/results/fresh-mixed-45-pooled.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
 		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-demonstrator-paired.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
+		docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-mixed-all-pooled.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
