@@ -30,7 +30,7 @@ class TrainingWindows:
     obs: (M, n_obs, 28) float64; actions: (M, H, 8) float64; prompt_index: (M,) int;
     prompts: the distinct prompts; dataset_hash: sha256 of the episode files;
     tasks: the distinct task names of the episodes (sorted);
-    demonstrator_index: (M,) int index into `DEMONSTRATORS` (None: all "expert").
+    demonstrator_index: (M,) int index into `DEMONSTRATORS`.
     """
 
     obs: np.ndarray
@@ -38,8 +38,8 @@ class TrainingWindows:
     prompt_index: np.ndarray
     prompts: tuple[str, ...]
     dataset_hash: str
-    tasks: tuple[str, ...] = ()
-    demonstrator_index: np.ndarray | None = None
+    tasks: tuple[str, ...]
+    demonstrator_index: np.ndarray
 
     def __len__(self) -> int:
         return len(self.obs)

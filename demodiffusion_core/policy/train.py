@@ -153,8 +153,7 @@ def train(
     actions = torch.from_numpy(policy.normalize_actions(windows.actions)).float()
     text = torch.from_numpy(np.stack([policy.prompt_embeddings[p] for p in windows.prompts]))
     prompt_index = torch.from_numpy(windows.prompt_index).long()
-    demonstrator = (torch.from_numpy(windows.demonstrator_index).long() if windows.demonstrator_index is not None
-                    else torch.zeros(len(windows), dtype=torch.long))
+    demonstrator = torch.from_numpy(windows.demonstrator_index).long()
     policy.train()
     window_losses: list[float] = []
     while step < config.train_steps:
