@@ -13,7 +13,7 @@ LOCK   := constraints.txt
 # (a failed or interrupted run leaves the committed file as it was, not truncated).
 keep    = > $(1).tmp && mv $(1).tmp $(1)
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -79,13 +79,16 @@ policy: install
 
 # The demonstrator lever (docs/protocol.md, amendment 5; not bundled): the bundled recipe on
 # the same two datasets, also told who made each chunk (the experts' or the person's).
+# Like every trained prior below, a file target: made (resumably) when absent, reused when
+# present (training is deterministic on one thread); delete the file to train it again.
 PRIOR_DEMONSTRATOR := recordings/policy-demonstrator.ckpt
-policy-demonstrator: install
+policy-demonstrator: $(PRIOR_DEMONSTRATOR)
+$(PRIOR_DEMONSTRATOR): | $(STAMP)
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
 	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
 		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
 	$(VENV)/bin/demodiffusion train --config default-demonstrator --data $(DATASET) $(PERSON_DATASET) \
-		--out $(PRIOR_DEMONSTRATOR) --threads 1 --resume
+		--out $@ --threads 1 --resume
 
 # The previous bundled prior (the experts' family data alone, amendment 1's recipe: the
 # train command above with --data $(DATASET) only), kept as a comparison row; taken from git.
@@ -101,17 +104,27 @@ $(PRIOR_EXPERT):
 TASK_DATASET := recordings/sim-dataset-paper-start
 TASK_DATASET_READY := recordings/sim-dataset-paper
 PRIOR_READY := recordings/policy-generalist-ready.ckpt
-policy-tasktrained: install
+PRIOR_TASK := recordings/policy-tasktrained.ckpt
+PRIOR_TASK_READY := recordings/policy-tasktrained-ready.ckpt
+policy-tasktrained: $(PRIOR_TASK)
+$(PRIOR_TASK): | $(STAMP)
 	test -f $(TASK_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper --episodes 2000 \
 		--seed 0 --out $(TASK_DATASET)
-	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET) --out recordings/policy-tasktrained.ckpt \
-		--threads 1 --resume
+	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET) --out $@ --threads 1 --resume
 
-policy-tasktrained-ready: install
+policy-tasktrained-ready: $(PRIOR_TASK_READY)
+$(PRIOR_TASK_READY): | $(STAMP)
 	test -f $(TASK_DATASET_READY)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper \
 		--episodes 2000 --seed 0 --start-spread 0 --out $(TASK_DATASET_READY)
-	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET_READY) \
-		--out recordings/policy-tasktrained-ready.ckpt --threads 1 --resume
+	$(VENV)/bin/demodiffusion train --config default --data $(TASK_DATASET_READY) --out $@ --threads 1 --resume
+
+# The upper-bound ablation of amendment 3: the same recipe on the person-like human doing the paper tasks.
+PRIOR_PERSON := recordings/policy-person.ckpt
+policy-person: $(PRIOR_PERSON)
+$(PRIOR_PERSON): | $(STAMP)
+	test -f recordings/sim-dataset-person/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper \
+		--demonstrator person --episodes 2000 --seed 0 --out recordings/sim-dataset-person
+	$(VENV)/bin/demodiffusion train --config default --data recordings/sim-dataset-person --out $@ --threads 1 --resume
 
 $(PRIOR_READY):
 	@mkdir -p recordings
@@ -147,13 +160,14 @@ levers-wide: install $(PRIOR_EXPERT)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-5 (about 5 hours on 2 cores with the ablation
-# priors' datasets and trainings); each results file records the commit it came from.
+# docs/protocol.md and its amendments 1-5; each results file records the commit it came
+# from. About 2 hours on 2 cores when the four trained ablation priors are present; their
+# datasets and trainings, made first where a prior is absent, add about 2.5 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
-results: install $(PRIOR_READY) $(PRIOR_EXPERT)
+results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -202,14 +216,12 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
 		--plot docs/results/rollouts-close_laptop.png --json $(call keep,docs/results/rollouts-close_laptop.json)
 	# The ablation: priors trained on the evaluation tasks, ready-start (protocol seeds) and start-spread (fresh seeds).
-	$(MAKE) policy-tasktrained-ready
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
 		$(call keep,docs/results/fidelity-tasktrained.json)
 	$(EVAL) --checkpoint recordings/policy-tasktrained-ready.ckpt --methods policy,demodiffusion \
 		--noise-levels 0.2,0.4 --seed 31000 --out docs/results/ablation-tasktrained
 	$(PY) -m bench.compare_results docs/results/ablation-tasktrained docs/results/protocol \
 		$(call keep,docs/results/ablation-tasktrained/paired.json)
-	$(MAKE) policy-tasktrained
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained.ckpt --json \
 		$(call keep,docs/results/fidelity-tasktrained-start.json)
 	$(EVAL) --checkpoint recordings/policy-tasktrained.ckpt --methods policy,demodiffusion --noise-levels 0.2,0.4 \
@@ -219,10 +231,6 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(PY) -m bench.compare_results docs/results/fresh-previous docs/results/fresh-start \
 		$(call keep,docs/results/fresh-previous/paired.json)
 	# Amendment 3: the upper-bound ablation, a prior trained on the person-like human's strategies.
-	test -f recordings/sim-dataset-person/manifest.json || $(VENV)/bin/demodiffusion sim dataset --family paper \
-		--demonstrator person --episodes 2000 --seed 0 --out recordings/sim-dataset-person
-	$(VENV)/bin/demodiffusion train --config default --data recordings/sim-dataset-person \
-		--out recordings/policy-person.ckpt --threads 1 --resume
 	$(EVAL) --checkpoint recordings/policy-person.ckpt --methods policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 61000 --out docs/results/fresh-person-prior
 	$(PY) -m bench.compare_results docs/results/fresh-person-prior docs/results/fresh-start \
@@ -243,7 +251,6 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT)
 		--checkpoint recordings/policy-tasktrained.ckpt --checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
 		--json $(call keep,docs/results/demo-fidelity.json)
 	# Amendment 5: the demonstrator-conditioned generalist beside the bundled one on fresh sets 91000 and 101000.
-	$(MAKE) policy-demonstrator
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --json $(call keep,docs/results/fidelity-demonstrator.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --checkpoint demodiffusion_core/data/policy-default.ckpt \
 		--json $(call keep,docs/results/demo-fidelity-demonstrator.json)
