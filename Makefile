@@ -137,12 +137,15 @@ levers: install
 # Two measurements of the generalist's fidelity gap (docs/results/fidelity-generalist-levers.json
 # holds the figures; about 40 minutes): a family of 32 variants per skill, and the
 # experts-only generalist on its own tasks in unseen scenes.
-levers-generalist: install $(PRIOR_EXPERT)
+# The 32-variant generalist is also amendment 6's prior (make results evaluates it).
+PRIOR_V32 := recordings/policy-v32.ckpt
+$(PRIOR_V32): | $(STAMP)
 	test -f recordings/sim-dataset-v32/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 \
 		--variants-per-skill 32 --out recordings/sim-dataset-v32
-	$(VENV)/bin/demodiffusion train --config default --data recordings/sim-dataset-v32 --out recordings/policy-v32.ckpt \
-		--threads 1 --resume
-	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-v32.ckpt --json
+	$(VENV)/bin/demodiffusion train --config default --data recordings/sim-dataset-v32 --out $@ --threads 1 --resume
+
+levers-generalist: install $(PRIOR_EXPERT) $(PRIOR_V32)
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_V32) --json
 	test -f recordings/sim-dataset-family-heldout/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 112 \
 		--seed 900000 --noise-fraction 0 --spread 1 --max-distractors 2 --start-spread 0 \
 		--out recordings/sim-dataset-family-heldout
@@ -160,14 +163,15 @@ levers-wide: install $(PRIOR_EXPERT)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-5; each results file records the commit it came
-# from. About 2 hours on 2 cores when the four trained ablation priors are present; their
-# datasets and trainings, made first where a prior is absent, add about 2.5 hours.
+# docs/protocol.md and its amendments 1-6; each results file records the commit it came
+# from. About 2.5 hours on 2 cores when the five trained ablation priors are present; their
+# datasets and trainings, made first where a prior is absent, add about 3 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
-results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR)
+results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
+		$(PRIOR_V32)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -270,6 +274,19 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-demonstrator-paired.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
 		docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-mixed-all-pooled.json)
+	# Amendment 6: the 32-variant generalist beside the experts-only one on fresh sets 111000 and 121000.
+	for s in "111000 fresh-v32 fresh-expert-6" "121000 fresh-v32-2 fresh-expert-7"; do set -- $$s; \
+		$(EVAL) --checkpoint $(PRIOR_V32) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$2 || exit 1; \
+		$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$3 || exit 1; done
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_V32) --json $(call keep,docs/results/demo-fidelity-v32.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
+		$(call keep,docs/results/fresh-v32-pooled.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-expert-6 docs/results/fresh-expert-7 \
+		$(call keep,docs/results/fresh-expert-67-pooled.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
+		--against docs/results/fresh-expert-6 docs/results/fresh-expert-7 $(call keep,docs/results/fresh-v32-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
