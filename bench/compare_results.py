@@ -13,7 +13,8 @@ disjoint scenes (e.g. two fresh seed sets); their episodes are pooled per task, 
 k rule is read on the pooled base-policy outcomes (k = 0.2 where it never succeeds, else
 0.4), and DemoDiffusion at that k, kinematic, the base policy and DemoDiffusion at every
 evaluated k are reported with 95 % intervals, with the paired differences from
-kinematic (docs/protocol.md, amendment 2).
+kinematic (docs/protocol.md, amendment 2), and for each the scenes refinement rescued
+(kinematic failed, DemoDiffusion succeeded) and lost (the reverse), per task.
 
 `python -m bench.compare_results --pool RUN [RUN ...] --against RUN [RUN ...]`: two priors'
 runs on the same scene sets (given in the same order), each pooled with its own rule as
@@ -27,6 +28,10 @@ the commits each run recorded (`make results` reproducibility, README "Results")
 `python -m bench.compare_results --plot PNG POOLED.json [POOLED.json ...] [--labels A,B] [--title T]`:
 draws pooled summaries (the JSON that --pool prints) of priors run on the same scenes side
 by side, per task (`evaluation.eval_plots.plot_pooled_priors`).
+
+`python -m bench.compare_results --transitions-plot PNG POOLED.json [--title T]`: draws one
+pooled summary's rescued and lost scenes per task, for each k and the rule
+(`evaluation.eval_plots.plot_transitions`).
 """
 from __future__ import annotations
 
@@ -63,6 +68,15 @@ def pooled_rule(runs: list[Path]) -> tuple[dict[str, float], dict[str, list[bool
     return rule_k, {t: by_k[k][t] for t, k in rule_k.items()}
 
 
+def transitions(refined: dict[str, list[bool]], kinematic: dict[str, list[bool]]) -> dict:
+    """Per task and in all, the scenes refinement rescued (kinematic failed, refined
+    succeeded) and lost (kinematic succeeded, refined failed), paired scene by scene."""
+    per_task = {t: {"rescued": sum(r and not k for r, k in zip(refined[t], kinematic[t])),
+                    "lost": sum(k and not r for r, k in zip(refined[t], kinematic[t]))} for t in kinematic}
+    return {"rescued": sum(v["rescued"] for v in per_task.values()), "lost": sum(v["lost"] for v in per_task.values()),
+            "scenes": sum(len(v) for v in kinematic.values()), "per_task": per_task}
+
+
 def pool(runs: list[Path]) -> dict:
     """The pooled summary of `runs` (see the module docstring)."""
     def summary(o: dict[str, list[bool]]) -> dict:
@@ -80,6 +94,7 @@ def pool(runs: list[Path]) -> dict:
     for name, o in [("demodiffusion_rule", rule)] + [(f"demodiffusion_{k}", by_k[k]) for k in levels]:
         d, lo, hi = bootstrap_difference(o, kinematic)
         result[f"{name}_minus_kinematic"] = {"difference": d, "ci95": [lo, hi]}
+        result[f"{name}_versus_kinematic"] = transitions(o, kinematic)
     return result
 
 
@@ -145,6 +160,8 @@ def main() -> None:
                    help="with --pool: another prior's runs on the same scene sets, in the same order")
     p.add_argument("--plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of priors on the "
                    "same scenes: draw them side by side per task")
+    p.add_argument("--transitions-plot", type=Path, metavar="PNG", help="RUNS is one pooled summary (--pool's JSON): "
+                   "draw per task the scenes DemoDiffusion rescued and lost against kinematic retargeting")
     p.add_argument("--labels", help="with --plot: comma-separated names of the priors (default: the file names)")
     p.add_argument("--title", default="", help="with --plot: the figure's title")
     args = p.parse_args()
@@ -156,6 +173,13 @@ def main() -> None:
             p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
         pooled = {label: json.loads(r.read_text()) for label, r in zip(labels, args.runs)}
         print(plot_pooled_priors(pooled, args.plot, title=args.title))
+        return
+    if args.transitions_plot:
+        from demodiffusion_core.evaluation.eval_plots import plot_transitions
+
+        if len(args.runs) != 1:
+            p.error(f"--transitions-plot takes one pooled summary, got {len(args.runs)}")
+        print(plot_transitions(json.loads(args.runs[0].read_text()), args.transitions_plot, title=args.title))
         return
     if args.against and not args.pool:
         p.error("--against needs --pool")

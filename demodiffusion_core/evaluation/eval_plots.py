@@ -106,6 +106,42 @@ def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: 
     return _save_png(fig, path)
 
 
+def transition_keys(pooled: dict) -> list[str]:
+    """The `<name>_versus_kinematic` entries of a pooled summary: each DemoDiffusion k in
+    increasing order, then the paper's rule."""
+    levels = sorted(pooled["demodiffusion"], key=float)
+    return [f"demodiffusion_{k}_versus_kinematic" for k in levels] + ["demodiffusion_rule_versus_kinematic"]
+
+
+def plot_transitions(pooled: dict, path: str | os.PathLike, title: str = "") -> Path:
+    """Per task, the scenes DemoDiffusion rescued (up: kinematic retargeting failed there,
+    refinement succeeded) and lost (down: the reverse), one bar pair per k and for the
+    paper's rule, in scenes. `pooled`: a `bench.compare_results --pool` output."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = transition_keys(pooled)
+    tasks = list(pooled["kinematic"]["per_task"])
+    x = np.arange(len(tasks))
+    width = 0.8 / len(keys)
+    fig, ax = plt.subplots(figsize=(11, 4.5), dpi=100)
+    for i, key in enumerate(keys):
+        t = pooled[key]
+        label = "paper's rule" if "rule" in key else f"k = {key.split('_')[1]}"
+        pos = x - 0.4 + (i + 0.5) * width
+        ax.bar(pos, [t["per_task"][task]["rescued"] for task in tasks], width, color=f"C{i}",
+               label=f"{label}: +{t['rescued']} rescued, -{t['lost']} lost of {t['scenes']}")
+        ax.bar(pos, [-t["per_task"][task]["lost"] for task in tasks], width, color=f"C{i}", alpha=0.45)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xticks(x, tasks, rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("scenes: rescued (up) / lost (down)")
+    ax.set_title(title or "DemoDiffusion against kinematic retargeting, scene by scene")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    return _save_png(fig, path)
+
+
 def _save_png(fig, path: str | os.PathLike) -> Path:
     """Lay out, write atomically as PNG, close the figure; the written path."""
     import matplotlib.pyplot as plt

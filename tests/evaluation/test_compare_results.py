@@ -63,6 +63,12 @@ def test_pool_reads_the_rule_on_the_pooled_policy(tmp_path: Path) -> None:
     # t: 1 - 0 in both scenes, u: 1 - 1: the difference is 0.5 in every resample.
     assert r["demodiffusion_rule_minus_kinematic"] == {"difference": pytest.approx(0.5), "ci95": pytest.approx([0.5, 0.5])}
     assert r["demodiffusion_0.2_minus_kinematic"]["difference"] == pytest.approx(0.0)
+    # Per scene: t's rule (0.4) succeeds where kinematic failed twice; u's rule (0.2) keeps
+    # both of kinematic's successes; at 0.4 u loses both.
+    assert r["demodiffusion_rule_versus_kinematic"] == {
+        "rescued": 2, "lost": 0, "scenes": 4, "per_task": {"t": {"rescued": 2, "lost": 0}, "u": {"rescued": 0, "lost": 0}}}
+    assert r["demodiffusion_0.4_versus_kinematic"]["per_task"]["u"] == {"rescued": 0, "lost": 2}
+    assert r["demodiffusion_0.2_versus_kinematic"]["rescued"] == 0
 
 
 def test_pooled_priors_plot_draws_each_priors_pooled_rates(tmp_path: Path) -> None:
@@ -81,6 +87,32 @@ def test_pooled_priors_plot_draws_each_priors_pooled_rates(tmp_path: Path) -> No
     assert values["A / DemoDiffusion (paper's k)"].tolist() == [100.0, 100.0, 100.0]  # t at 0.2, u at 0.4
     path = plot_pooled_priors({"A": a}, tmp_path / "p.png")
     assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_transitions_plot_draws_rescued_up_and_lost_down(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from demodiffusion_core.evaluation.eval_plots import plot_transitions, transition_keys
+
+    rows = [("t", "kinematic", 0.0, 1, True), ("t", "policy", 1.0, 1, False), ("t", "demodiffusion", 0.2, 1, False),
+            ("t", "demodiffusion", 0.4, 1, True), ("u", "kinematic", 0.0, 1, False), ("u", "policy", 1.0, 1, False),
+            ("u", "demodiffusion", 0.2, 1, True), ("u", "demodiffusion", 0.4, 1, False)]
+    summary = pool([_run(tmp_path / "a", {"t": 0.2, "u": 0.2}, rows)])
+    assert transition_keys(summary) == ["demodiffusion_0.2_versus_kinematic", "demodiffusion_0.4_versus_kinematic",
+                                        "demodiffusion_rule_versus_kinematic"]
+    assert summary["demodiffusion_0.2_versus_kinematic"]["per_task"] == {"t": {"rescued": 0, "lost": 1},
+                                                                         "u": {"rescued": 1, "lost": 0}}
+    import matplotlib.pyplot as plt
+
+    drawn = {}
+    original = plt.Axes.bar
+
+    def spy(self, x, height, *args, **kwargs):
+        drawn.setdefault(kwargs.get("color"), []).append(list(height))
+        return original(self, x, height, *args, **kwargs)
+
+    monkeypatch.setattr(plt.Axes, "bar", spy)
+    path = plot_transitions(summary, tmp_path / "t.png")
+    assert path.read_bytes()[:4] == b"\x89PNG"
+    assert drawn["C0"] == [[0, 1], [-1, 0]]  # k = 0.2: t lost one scene (down), u rescued one (up)
 
 
 def test_two_priors_pooled_each_with_its_own_rule(tmp_path: Path) -> None:
