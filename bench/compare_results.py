@@ -19,7 +19,12 @@ kinematic (docs/protocol.md, amendment 2), and for each the scenes refinement re
 `python -m bench.compare_results --pool RUN [RUN ...] --against RUN [RUN ...]`: two priors'
 runs on the same scene sets (given in the same order), each pooled with its own rule as
 above; the first's DemoDiffusion (rule) against the second's, paired by scene, with the
-first's kinematic checked to match the second's one for one (docs/protocol.md, amendment 5).
+first's kinematic checked to match the second's one for one (docs/protocol.md, amendment 5);
+also the paired difference at each k both sides ran, and the scenes where the first's rule
+succeeded and the second's failed ("rescued") and the reverse ("lost"). With `--same-prior`
+the two sides are refinement variants of one prior (e.g. `eval --draws 8` against the
+paper's single draw; amendment 7): the second side needs no base-policy rows, and the
+rule read on the first side's base policy is used for both.
 
 `python -m bench.compare_results --identical RUN_A RUN_B`: the same eval command run twice
 (e.g. at two commits); reports whether every episode's success and step count match, with
@@ -98,20 +103,39 @@ def pool(runs: list[Path]) -> dict:
     return result
 
 
-def compare_pooled(runs_a: list[Path], runs_b: list[Path]) -> dict:
+def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = False) -> dict:
     """Prior A's pooled DemoDiffusion (its own rule) against prior B's, and against the
-    kinematic baseline, paired by scene (see the module docstring)."""
+    kinematic baseline, paired by scene (see the module docstring). `same_prior`: A and B
+    are two refinement variants of one prior, so B's runs need no base-policy rows: the
+    rule (which reads only the base policy) is A's for both."""
     if len(runs_a) != len(runs_b):
         raise ValueError(f"{len(runs_a)} runs against {len(runs_b)}, expected the same scene sets on both sides")
     kinematic_a, kinematic_b = pooled(runs_a, "kinematic", 0.0), pooled(runs_b, "kinematic", 0.0)
     if kinematic_a != kinematic_b:
         raise ValueError("kinematic outcomes differ between the two sides: not the same scenes (or runs out of order)")
-    (k_a, a), (k_b, b) = pooled_rule(runs_a), pooled_rule(runs_b)
+    for side, runs in (("first", runs_a), ("second", [] if same_prior else runs_b)):
+        if runs and not pooled(runs, "policy", 1.0):
+            raise ValueError(f"the {side} side's runs have no base-policy (k = 1) rows, which the paper's rule reads"
+                             + ("" if side == "first" else "; pass --same-prior if both sides are one prior"))
+    k_a, a = pooled_rule(runs_a)
+    if same_prior:
+        by_k = {k: pooled(runs_b, "demodiffusion", k) for k in set(k_a.values())}
+        k_b, b = k_a, {t: by_k[k][t] for t, k in k_a.items()}
+    else:
+        k_b, b = pooled_rule(runs_b)
     result = {"a": [str(r) for r in runs_a], "b": [str(r) for r in runs_b], "episodes_per_task": len(next(iter(a.values()))),
-              "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": True}
+              "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": True, "same_prior": same_prior}
     for name, ref in (("a_minus_b_demodiffusion_rule", b), ("a_rule_minus_kinematic", kinematic_b)):
         d, lo, hi = bootstrap_difference(a, ref)
         result[name] = {"difference": d, "ci95": [lo, hi]}
+    levels = sorted({float(r["noise_level"]) for run in runs_a + runs_b for r in csv.DictReader((run / "episodes.csv").open())
+                     if r["method"] == "demodiffusion"})
+    for k in levels:
+        at_a, at_b = pooled(runs_a, "demodiffusion", k), pooled(runs_b, "demodiffusion", k)
+        if at_a and at_b:
+            d, lo, hi = bootstrap_difference(at_a, at_b)
+            result[f"a_minus_b_demodiffusion_{k}"] = {"difference": d, "ci95": [lo, hi]}
+    result["a_rule_versus_b_rule"] = transitions(a, b)
     return result
 
 
@@ -158,6 +182,8 @@ def main() -> None:
                    "episode by episode?")
     p.add_argument("--against", type=Path, nargs="+", metavar="RUN",
                    help="with --pool: another prior's runs on the same scene sets, in the same order")
+    p.add_argument("--same-prior", action="store_true", help="with --against: the two sides are refinement variants "
+                   "of one prior (e.g. eval --draws), so the rule is read on the first side's base policy for both")
     p.add_argument("--plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of priors on the "
                    "same scenes: draw them side by side per task")
     p.add_argument("--transitions-plot", type=Path, metavar="PNG", help="RUNS is one pooled summary (--pool's JSON): "
@@ -183,9 +209,12 @@ def main() -> None:
         return
     if args.against and not args.pool:
         p.error("--against needs --pool")
+    if args.same_prior and not args.against:
+        p.error("--same-prior needs --pool ... --against ...")
     if args.pool and args.against:
         try:
-            print(json.dumps(compare_pooled(args.runs, args.against) | {"code_version": code_version()}, indent=1))
+            print(json.dumps(compare_pooled(args.runs, args.against, args.same_prior) | {"code_version": code_version()},
+                             indent=1))
         except ValueError as exc:
             p.error(str(exc))
         return

@@ -1,14 +1,15 @@
 """Refinement fidelity on the person's chunks, beside the expert's.
 
 `python -m bench.demo_fidelity [--checkpoint CKPT ...] [--scenes 4] [--base-seed 31000]
-[--json]`: `bench fidelity` measures how far refinement moves the robot expert's own
+[--draws 1] [--json]`: `bench fidelity` measures how far refinement moves the robot expert's own
 chunks; DemoDiffusion refines the chunks of a retargeted human demo instead. Here each
 paper task's evaluation demo (`evaluation.harness.task_demo`) is executed kinematically
 (k = 0, the one executor) in `--scenes` evaluation scenes (eval stream, spread 1, 2
 distractors, as `eval`), and every re-plan's retargeted chunk, with the observations
 the executor conditioned on, is refined at k = 0.1, 0.2 and 0.4 with 4 noise seeds by
-each checkpoint; the deviation is `evaluation.fidelity`'s: the TCP after the 8 executed
-steps, integrated from the joints at the re-plan, against the unrefined chunk's.
+each checkpoint (each refinement the mean of `--draws` noise draws, default 1); the
+deviation is `evaluation.fidelity`'s: the TCP after the 8 executed steps, integrated
+from the joints at the re-plan, against the unrefined chunk's.
 """
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ def demo_chunks(scenes: int, base_seed: int, n_obs_steps: int, horizon: int, tas
                           demonstrator=demonstrator)
 
 
-def run(checkpoints: list[str | None], scenes: int, base_seed: int, demonstrator: str = "person") -> dict:
+def run(checkpoints: list[str | None], scenes: int, base_seed: int, demonstrator: str = "person", draws: int = 1) -> dict:
     import torch
 
     from demodiffusion_core.evaluation.fidelity import measure_level
@@ -75,11 +76,11 @@ def run(checkpoints: list[str | None], scenes: int, base_seed: int, demonstrator
     n_obs, horizon = shape.pop()
     chunks = demo_chunks(scenes, base_seed, n_obs, horizon, demonstrator=demonstrator)
     out: dict = {"scenes_per_task": scenes, "base_seed": base_seed, "chunks": len(chunks), "demonstrator": demonstrator,
-                 "checkpoints": {}}
+                 "draws": draws, "checkpoints": {}}
     for name, policy in zip(checkpoints, policies):
         levels = {}
         for k in LEVELS:
-            r = measure_level(policy, chunks, k)
+            r = measure_level(policy, chunks, k, draws=draws)
             levels[str(k)] = {"median_mm": r.median_mm, "p90_mm": r.p90_mm,
                               "gripper_flip_fraction": r.gripper_flip_fraction, "per_task_median_mm": dict(r.per_task_median_mm)}
         out["checkpoints"][name or "bundled"] = levels
@@ -96,11 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demonstrator", choices=("person", "expert"), default="person",
                         help="who a prior trained with demonstrator conditioning is told made the chunks "
                              "(default person; other priors ignore it)")
+    parser.add_argument("--draws", type=int, default=1, help="noise draws averaged per refinement (default 1, the paper's)")
     parser.add_argument("--json", action="store_true", help="print JSON")
     args = parser.parse_args(argv)
     if args.scenes < 1:
         parser.error(f"--scenes {args.scenes}: expected >= 1")
-    result = run(args.checkpoint or [None], args.scenes, args.base_seed, args.demonstrator)
+    if args.draws < 1:
+        parser.error(f"--draws {args.draws}: expected >= 1")
+    result = run(args.checkpoint or [None], args.scenes, args.base_seed, args.demonstrator, args.draws)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0

@@ -44,7 +44,7 @@ def _dataset_episodes(folder: Path) -> list[dict]:
 
 
 def run(repeats: int = 1, *, data: Path | None = None, checkpoint: Path | None = None,
-        episodes_per_task: int = EPISODES_PER_TASK) -> dict:
+        episodes_per_task: int = EPISODES_PER_TASK, draws: int = 1) -> dict:
     """The fidelity figures; `repeats` is unused (one measurement, four seeds per chunk)."""
     from demodiffusion_core.policy.bundled import bundled_checkpoint_path
     from demodiffusion_core.policy.checkpoint import file_hash, load_policy
@@ -56,7 +56,7 @@ def run(repeats: int = 1, *, data: Path | None = None, checkpoint: Path | None =
     episodes = _dataset_episodes(Path(data)) if data else _expert_episodes(episodes_per_task)
     c = policy.config
     chunks = chunks_from_episodes(episodes, c.horizon, c.n_obs_steps, OPEN_LOOP)
-    result = measure_fidelity(policy, chunks, LEVELS, seeds=4, open_loop=OPEN_LOOP)
+    result = measure_fidelity(policy, chunks, LEVELS, seeds=4, open_loop=OPEN_LOOP, draws=draws)
     result.update({
         "episodes": len(episodes),
         "source": str(data) if data else f"8 paper tasks x {episodes_per_task}, eval stream seeds {HELD_OUT_SEED}+",
@@ -72,7 +72,9 @@ def run(repeats: int = 1, *, data: Path | None = None, checkpoint: Path | None =
 
 def describe(r: dict) -> str:
     lines = [f"refinement fidelity: {r['chunks']} expert chunks of {r['episodes']} episodes ({r['source']}), "
-             f"{r['seeds_per_chunk']} noise seeds each; TCP deviation after 8 steps:"]
+             f"{r['seeds_per_chunk']} noise seeds each"
+             + (f" (each the mean of {r['draws']} draws)" if r.get("draws", 1) > 1 else "")
+             + "; TCP deviation after 8 steps:"]
     for k, d in r["tcp_deviation_mm"].items():
         lines.append(f"  k={k}: median {d['median']:6.2f} mm, p90 {d['p90']:6.2f} mm, "
                      f"gripper flips {100 * r['gripper_flip_fraction'][k]:5.1f} %")

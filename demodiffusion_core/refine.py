@@ -16,6 +16,13 @@ is told whose chunk it refines: by default "person" below k = 1, since DemoDiffu
 refines a retargeted human demonstration, and "expert" at k = 1, where nothing of the
 demonstration is left and the policy acts alone as its own default, so k = 1 stays the
 base policy exactly. Any other prior, remote ones included, is called as before.
+
+`draws > 1` (an option, not the paper's method, which takes one draw) refines each chunk
+with that many independent noise draws in one batch and returns their mean: the pull
+that is common to the draws stays, the part that is only the draw's own noise averages
+out (the gripper command is averaged too, so the executor's 0.5 threshold takes the
+majority). It applies for 0 < k < 1 only: k = 0 is the demo and k = 1 one base-policy
+sample, as the limits require.
 """
 from __future__ import annotations
 
@@ -38,6 +45,7 @@ def refine(
     noise_level: float,
     generator: torch.Generator | None = None,
     demonstrator: str | None = None,
+    draws: int = 1,
 ) -> np.ndarray:
     """Refine retargeted chunk(s) at noise level k.
 
@@ -51,6 +59,7 @@ def refine(
         demonstrator: who made the retargeted chunk (`policy.config.DEMONSTRATORS`),
             for a prior conditioned on it; ignored by any other. None: "person"
             for k < 1, "expert" (the base policy's default) at k = 1.
+        draws: noise draws per chunk, averaged (0 < k < 1; 1 is the paper's method).
 
     Returns:
         Refined actions, same shape as `retargeted`.
@@ -66,9 +75,22 @@ def refine(
     if demonstrator is None:
         demonstrator = DEMONSTRATORS[0] if k == 1.0 else "person"
     demonstrator_index(demonstrator)  # a clear error for a name no prior knows
+    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or draws < 1:
+        raise ValidationError(f"draws: {draws!r}, expected a whole number >= 1 (noise draws averaged per chunk)")
     if k == 0.0:
         return chunk.copy()
     batch = chunk[None] if single else chunk
     who = {"demonstrator": demonstrator} if getattr(policy.config, "demonstrator_conditioning", False) else {}
-    out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator, **who)
+    if draws == 1 or k == 1.0:
+        out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator, **who)
+    else:
+        obs_b = np.asarray(obs, dtype=np.float64)
+        obs_b = obs_b[None] if obs_b.ndim == 2 else obs_b
+        prompts = [prompt] * len(batch) if isinstance(prompt, str) else list(prompt)
+        if len(obs_b) != len(batch) or len(prompts) != len(batch):
+            raise ValidationError(f"obs: {len(obs_b)} rows and prompt: {len(prompts)} for {len(batch)} chunks, "
+                                  "expected one of each per chunk")
+        tiled = policy.sample(np.repeat(obs_b, draws, axis=0), [p for p in prompts for _ in range(draws)],
+                              init_actions=np.repeat(batch, draws, axis=0), noise_level=k, generator=generator, **who)
+        out = np.asarray(tiled).reshape(len(batch), draws, *batch.shape[1:]).mean(axis=1)
     return out[0] if single else out

@@ -49,6 +49,7 @@ class ExecutorConfig:
         open_loop: actions executed before re-planning (the paper's 8).
         binarize_gripper: send 1 if the gripper command >= 0.5, else 0.
         seed: seed of the policy's noise.
+        draws: noise draws averaged per refined chunk (`refine`; 1 is the paper's method).
     """
 
     method: Method = "demodiffusion"
@@ -57,6 +58,7 @@ class ExecutorConfig:
     open_loop: int = 8
     binarize_gripper: bool = True
     seed: int = 0
+    draws: int = 1
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -68,6 +70,8 @@ class ExecutorConfig:
         object.__setattr__(self, "noise_level", k)
         if not 1 <= self.open_loop <= self.horizon:
             raise ValidationError(f"open_loop: {self.open_loop}, expected 1..horizon ({self.horizon})")
+        if isinstance(self.draws, bool) or not isinstance(self.draws, int) or self.draws < 1:
+            raise ValidationError(f"draws: {self.draws!r}, expected a whole number >= 1")
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,7 +158,8 @@ def execute(
         if config.noise_level == 0:
             refined = retargeted
         else:
-            refined = refine(policy, np.stack(history), obs.prompt, retargeted, config.noise_level, generator)
+            refined = refine(policy, np.stack(history), obs.prompt, retargeted, config.noise_level, generator,
+                             draws=config.draws)
         plan_seconds = time.perf_counter() - plan_start
         n = min(config.open_loop, T - 1 - t)
         executed = refined[:n].copy()

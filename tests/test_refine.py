@@ -72,3 +72,37 @@ def test_bad_chunks(policy_and_data) -> None:
     bad[3, 2] = np.inf
     with pytest.raises(ValidationError, match="non-finite"):
         refine(policy, w.obs[0], "reach the left target", bad, 0.2)
+
+
+def test_draws_average_independent_refinements_in_one_batch(policy_and_data) -> None:
+    """draws = N is the mean of N single-draw refinements of each chunk, the draws taking
+    the noise in the order of one tiled batch (each chunk's draws side by side)."""
+    policy, w = policy_and_data
+    obs, chunks, prompts = w.obs[:3], w.actions[:3], ["reach the left target", "push", "reach the left target"]
+    calls = count_network_calls(policy)
+    mean = refine(policy, obs, prompts, chunks, 0.4, torch.Generator().manual_seed(3), draws=4)
+    assert calls[0] == 4  # one batched call per remaining step, not one per draw
+    tiled = refine(policy, np.repeat(obs, 4, axis=0), [p for p in prompts for _ in range(4)], np.repeat(chunks, 4, axis=0),
+                   0.4, torch.Generator().manual_seed(3))
+    np.testing.assert_allclose(mean, tiled.reshape(3, 4, *chunks.shape[1:]).mean(axis=1), rtol=0, atol=1e-12)
+    # The draws differ, so the mean is not any one of them.
+    assert np.abs(tiled.reshape(3, 4, *chunks.shape[1:])[:, 0] - mean).max() > 1e-6
+    one = refine(policy, obs[0], "push", chunks[0], 0.4, torch.Generator().manual_seed(3), draws=4)
+    assert one.shape == chunks[0].shape
+
+
+def test_draws_keep_the_limits_and_the_single_draw(policy_and_data) -> None:
+    policy, w = policy_and_data
+    obs, chunk = w.obs[5], w.actions[5]
+    np.testing.assert_array_equal(refine(policy, obs, "push", chunk, 0.0, draws=8), chunk)
+    base = policy.sample(obs, "push", generator=torch.Generator().manual_seed(1))[0]
+    np.testing.assert_array_equal(refine(policy, obs, "push", chunk, 1.0, torch.Generator().manual_seed(1), draws=8), base)
+    np.testing.assert_array_equal(refine(policy, obs, "push", chunk, 0.2, torch.Generator().manual_seed(2), draws=1),
+                                  refine(policy, obs, "push", chunk, 0.2, torch.Generator().manual_seed(2)))
+
+
+@pytest.mark.parametrize("draws", [0, -1, 2.5, True, "4"])
+def test_bad_draws(policy_and_data, draws) -> None:
+    policy, w = policy_and_data
+    with pytest.raises(ValidationError, match="draws"):
+        refine(policy, w.obs[0], "push", w.actions[0], 0.2, draws=draws)

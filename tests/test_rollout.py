@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from demodiffusion_core.demo import retarget_to_robot
 from demodiffusion_core.errors import ValidationError
@@ -100,11 +101,36 @@ def test_policy_methods_run_and_are_deterministic(bear, solver, tiny_policy, met
         (dict(method="demodiffusion", noise_level=0.0), "0 < k < 1"),
         (dict(method="demodiffusion", noise_level=1.2), "noise_level"),
         (dict(open_loop=11), "open_loop"),
+        (dict(draws=0), "draws"),
+        (dict(draws=2.0), "draws"),
     ],
 )
 def test_bad_configs(kwargs, match) -> None:
     with pytest.raises(ValidationError, match=match):
         ExecutorConfig(**kwargs)
+
+
+def test_draws_reach_refinement(bear, solver, tiny_policy, monkeypatch) -> None:
+    """The executor hands `draws` to every refinement, and the averaged chunk is what runs."""
+    from demodiffusion_core import rollout
+    from demodiffusion_core.refine import refine
+
+    task, human, demo = bear
+    seen: list[int] = []
+
+    def spy(policy, obs, prompt, retargeted, k, generator=None, draws=1):
+        seen.append(draws)
+        return refine(policy, obs, prompt, retargeted, k, generator, draws=draws)
+
+    monkeypatch.setattr(rollout, "refine", spy)
+    env = TaskEnv(task, human.layout)
+    episode = execute(env, demo, ExecutorConfig(method="demodiffusion", noise_level=0.4, seed=3, draws=4), tiny_policy, solver)
+    env.close()
+    assert seen and set(seen) == {4} and len(seen) == len(episode.replans)
+    first = episode.replans[0]
+    again = refine(tiny_policy, np.stack([rollout.features(first.observation)] * tiny_policy.config.n_obs_steps),
+                   first.observation.prompt, first.retargeted, 0.4, torch.Generator().manual_seed(3), draws=4)
+    np.testing.assert_allclose(first.refined, again, rtol=0, atol=1e-12)
 
 
 def test_policy_methods_need_a_policy(bear, solver) -> None:
@@ -120,7 +146,7 @@ def test_limits_hold_whatever_the_policy_outputs(bear, solver, tiny_policy, monk
     clips velocities, keeps joints inside their limits and the TCP inside its box."""
     import demodiffusion_core.rollout as rollout
 
-    def wild(policy, obs, prompt, retargeted, k, generator=None):
+    def wild(policy, obs, prompt, retargeted, k, generator=None, draws=1):
         out = np.array(retargeted)
         out[:, :7] = 50.0 * np.sign(np.arange(7) - 3 + 0.5)
         return out

@@ -21,6 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, help="fidelity: a dataset folder of expert episodes (default: held-out scenes)")
     p.add_argument("--checkpoint", type=Path, help="fidelity: the policy checkpoint (default: the bundled policy)")
     p.add_argument("--variants", help="levers: comma-separated variant names (default: all)")
+    p.add_argument("--draws", type=int, help="fidelity: noise draws averaged per refined chunk (default 1, the paper's)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -29,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     module = importlib.import_module(f"bench.{args.name}")
     accepted = inspect.signature(module.run).parameters
     options = {k: v for k, v in (("data", args.data), ("checkpoint", args.checkpoint),
-                                                ("variants", args.variants)) if v is not None}
+                                                ("variants", args.variants), ("draws", args.draws)) if v is not None}
     unknown = sorted(set(options) - set(accepted))
     if unknown:
         raise ValidationError(f"bench {args.name} takes no --{', --'.join(unknown)}")

@@ -114,17 +114,21 @@ def tcp_after(model: PandaModel, q: np.ndarray, velocities: np.ndarray, dt: floa
 
 
 def measure_level(policy: DiffusionPolicy, chunks: FidelityChunks, noise_level: float, *, seeds: int = 4,
-                  open_loop: int = 8, batch: int = 256, seed: int = 0, model: PandaModel | None = None) -> LevelFidelity:
-    """Refine every chunk `seeds` times at `noise_level` and compare with the expert."""
+                  open_loop: int = 8, batch: int = 256, seed: int = 0, model: PandaModel | None = None,
+                  draws: int = 1) -> LevelFidelity:
+    """Refine every chunk `seeds` times at `noise_level` (each the mean of `draws` noise
+    draws, `refine`) and compare with the expert."""
     model = model or PandaModel()
     generator = torch.Generator().manual_seed(seed)
     M = len(chunks)
     idx = np.repeat(np.arange(M), seeds)
     refined = np.empty((len(idx), *chunks.expert.shape[1:]))
-    for start in range(0, len(idx), batch):
-        sel = idx[start : start + batch]
+    step = max(1, batch // draws)
+    for start in range(0, len(idx), step):
+        sel = idx[start : start + step]
         refined[start : start + len(sel)] = refine(policy, chunks.obs[sel], [chunks.prompts[i] for i in sel],
-                                                   chunks.expert[sel], noise_level, generator, chunks.demonstrator)
+                                                   chunks.expert[sel], noise_level, generator, chunks.demonstrator,
+                                                   draws=draws)
     n = open_loop
     reference = tcp_after(model, chunks.q, chunks.expert[:, :n, :GRIPPER], chunks.dt)
     moved = tcp_after(model, chunks.q[idx], refined[:, :n, :GRIPPER], chunks.dt)
@@ -137,14 +141,15 @@ def measure_level(policy: DiffusionPolicy, chunks: FidelityChunks, noise_level: 
 
 
 def measure_fidelity(policy: DiffusionPolicy, chunks: FidelityChunks, levels: Sequence[float] = LEVELS, *,
-                     seeds: int = 4, open_loop: int = 8, seed: int = 0,
+                     seeds: int = 4, open_loop: int = 8, seed: int = 0, draws: int = 1,
                      progress: Callable[[float], None] | None = None) -> dict:
-    """The `bench fidelity` JSON object (without "episodes"): deviations and flips per level."""
+    """The `bench fidelity` JSON object (without "episodes"): deviations and flips per level;
+    `draws` noise draws are averaged per refinement (`refine`), `seeds` refinements per chunk."""
     start = time.perf_counter()
     model = PandaModel()
     out: dict = {"tcp_deviation_mm": {}, "gripper_flip_fraction": {}, "per_task_median_mm": {}}
     for k in levels:
-        r = measure_level(policy, chunks, k, seeds=seeds, open_loop=open_loop, seed=seed, model=model)
+        r = measure_level(policy, chunks, k, seeds=seeds, open_loop=open_loop, seed=seed, model=model, draws=draws)
         key = f"{k:.1f}"
         out["tcp_deviation_mm"][key] = {"median": r.median_mm, "p90": r.p90_mm}
         out["gripper_flip_fraction"][key] = r.gripper_flip_fraction
@@ -153,5 +158,6 @@ def measure_fidelity(policy: DiffusionPolicy, chunks: FidelityChunks, levels: Se
             progress(k)
     out["chunks"] = len(chunks)
     out["seeds_per_chunk"] = seeds
+    out["draws"] = draws
     out["seconds"] = time.perf_counter() - start
     return out

@@ -45,6 +45,8 @@ class EvalConfig:
     variant: retargeting variant ("all-fingers" or the "thumb-index" ablation).
     ray_address: run the episodes as Ray tasks: "local" (a local Ray of `workers`
         CPUs) or a cluster's address; None: the process pool.
+    draws: noise draws averaged per refined chunk for demodiffusion (`refine`; 1, the
+        default, is the paper's method).
     """
 
     tasks: tuple[str, ...]
@@ -61,6 +63,7 @@ class EvalConfig:
     keypoint_shift_m: float = 0.0
     variant: str = "all-fingers"
     ray_address: str | None = None
+    draws: int = 1
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.seeds < 1:
@@ -71,6 +74,8 @@ class EvalConfig:
         for k in self.noise_levels:
             if not 0 < k < 1:
                 raise ValidationError(f"noise level {k}: expected 0 < k < 1 for demodiffusion")
+        if isinstance(self.draws, bool) or not isinstance(self.draws, int) or self.draws < 1:
+            raise ValidationError(f"draws: {self.draws!r}, expected a whole number >= 1")
 
     def settings(self) -> list[tuple[str, float]]:
         """(method, k) pairs in table order."""
@@ -97,6 +102,7 @@ class EvalJob:
     distractors: int
     spread: float
     open_loop: int
+    draws: int = 1
 
 
 @dataclass(frozen=True)
@@ -160,7 +166,8 @@ def run_job(job: EvalJob) -> EpisodeResult:
         env = TaskEnv(task, layout)
         try:
             config = ExecutorConfig(method=job.method, noise_level=job.noise_level, seed=job.eval_seed,  # type: ignore[arg-type]
-                                    horizon=policy.config.horizon if policy else 10, open_loop=job.open_loop)
+                                    horizon=policy.config.horizon if policy else 10, open_loop=job.open_loop,
+                                    draws=job.draws)
             episode = execute(env, job.demo, config, policy)
         finally:
             env.close()
@@ -278,7 +285,7 @@ def evaluate(config: EvalConfig, progress: bool = True) -> EvalReport:
 
     jobs = [
         EvalJob(task, method, k, g, config.base_seed + 1000 * g + e, demo_for(task, config.base_seed + 1000 * g + e),
-                config.checkpoint, config.distractors, config.spread, config.open_loop)
+                config.checkpoint, config.distractors, config.spread, config.open_loop, config.draws)
         for task in config.tasks
         for g in range(config.seeds)
         for e in range(config.episodes)

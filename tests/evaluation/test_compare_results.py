@@ -138,6 +138,27 @@ def test_two_priors_pooled_each_with_its_own_rule(tmp_path: Path) -> None:
         compare_pooled(a, [b[0], other])
 
 
+def test_refinement_variants_of_one_prior_share_its_rule(tmp_path: Path) -> None:
+    """--same-prior: B (e.g. eval --draws 8) has no base-policy rows; both sides take A's rule
+    (t: k = 0.4, as A's base policy succeeds once), and the per-k differences pair by scene."""
+    a = [_run(tmp_path / "a", {"t": 0.4}, [("t", "kinematic", 0.0, 10, False), ("t", "policy", 1.0, 10, True),
+                                           ("t", "kinematic", 0.0, 11, True), ("t", "policy", 1.0, 11, False),
+                                           ("t", "demodiffusion", 0.2, 10, False), ("t", "demodiffusion", 0.2, 11, True),
+                                           ("t", "demodiffusion", 0.4, 10, False), ("t", "demodiffusion", 0.4, 11, False)])]
+    b = [_run(tmp_path / "b", {"t": 0.2}, [("t", "kinematic", 0.0, 10, False), ("t", "kinematic", 0.0, 11, True),
+                                           ("t", "demodiffusion", 0.2, 10, True), ("t", "demodiffusion", 0.2, 11, True),
+                                           ("t", "demodiffusion", 0.4, 10, True), ("t", "demodiffusion", 0.4, 11, True)])]
+    with pytest.raises(ValueError, match="same-prior"):
+        compare_pooled(a, b)
+    with pytest.raises(ValueError, match="first side"):
+        compare_pooled(b, a)
+    r = compare_pooled(a, b, same_prior=True)
+    assert r["b_rule_k"] == {"t": 0.4} and r["same_prior"]
+    assert r["a_minus_b_demodiffusion_rule"]["difference"] == pytest.approx(-1.0)  # A 0.4: [F, F]; B 0.4: [T, T]
+    assert r["a_minus_b_demodiffusion_0.2"]["difference"] == pytest.approx(-0.5)
+    assert r["a_rule_versus_b_rule"] == {"rescued": 0, "lost": 2, "scenes": 2, "per_task": {"t": {"rescued": 0, "lost": 2}}}
+
+
 def test_identical_compares_two_runs_episode_by_episode(tmp_path: Path) -> None:
     rows = [("t", "kinematic", 0.0, 10, True), ("t", "policy", 1.0, 10, False)]
     a = _run(tmp_path / "a", {"t": 0.2}, rows)

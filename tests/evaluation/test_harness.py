@@ -58,7 +58,7 @@ def test_sweep_plot(report, tmp_path) -> None:
 
 
 @pytest.mark.parametrize("kwargs, match", [(dict(episodes=0), "episodes"), (dict(methods=("magic",)), "method"),
-                                           (dict(noise_levels=(1.0,)), "0 < k < 1")])
+                                           (dict(noise_levels=(1.0,)), "0 < k < 1"), (dict(draws=0), "draws")])
 def test_bad_configs(kwargs, match) -> None:
     with pytest.raises(ValidationError, match=match):
         EvalConfig(tasks=("a",), **kwargs)
@@ -73,6 +73,26 @@ def test_eval_cli_kinematic_runs_for_real(capsys, tmp_path) -> None:
     assert {"task", "method", "noise_level", "episodes", "success_rate"} <= set(row)
     assert row["method"] == "kinematic" and row["noise_level"] == 0.0 and row["episodes"] == 1
     assert (tmp_path / "res" / "results.csv").is_file() and (tmp_path / "res" / "episodes.csv").is_file()
+
+
+def test_eval_job_runs_with_the_configs_draws(monkeypatch) -> None:
+    """An evaluation's `draws` reaches the executor of each episode (and is recorded in the
+    report's config, which results.json writes whole)."""
+    from demodiffusion_core.evaluation import harness
+
+    seen = []
+
+    def fake_execute(env, demo, config, policy):
+        seen.append((config.method, config.draws))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(harness, "execute", fake_execute)
+    monkeypatch.setattr("demodiffusion_core.policy.remote.open_policy", lambda checkpoint: None)
+    demo = harness.task_demo("pick_bear")
+    job = harness.EvalJob("pick_bear", "demodiffusion", 0.2, 0, 5, demo, None, 0, 0.0, 8, 3)
+    result = harness.run_job(job)
+    assert seen == [("demodiffusion", 3)] and "stop here" in result.error
+    assert EvalConfig(tasks=("a",), draws=3).__dict__["draws"] == 3
 
 
 def test_eval_cli_unknown_task(capsys) -> None:
