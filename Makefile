@@ -163,7 +163,7 @@ levers-wide: install $(PRIOR_EXPERT)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-6; each results file records the commit it came
+# docs/protocol.md and its amendments 1-7; each results file records the commit it came
 # from. About 2.5 hours on 2 cores when the five trained ablation priors are present; their
 # datasets and trainings, made first where a prior is absent, add about 3 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
@@ -287,6 +287,18 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(call keep,docs/results/fresh-expert-67-pooled.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
 		--against docs/results/fresh-expert-6 docs/results/fresh-expert-7 $(call keep,docs/results/fresh-v32-paired.json)
+	# Amendment 7: the bundled prior's refinement as the mean of 8 noise draws beside the paper's single draw.
+	for s in "131000 fresh-mixed-6 fresh-draws8" "141000 fresh-mixed-7 fresh-draws8-2"; do set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --draws 8 --seed $$1 --out docs/results/$$3 \
+		|| exit 1; done
+	$(VENV)/bin/demodiffusion bench fidelity --draws 8 --json $(call keep,docs/results/fidelity-draws8.json)
+	$(PY) -m bench.demo_fidelity --draws 8 --json $(call keep,docs/results/demo-fidelity-draws8.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed-6 docs/results/fresh-mixed-7 \
+		$(call keep,docs/results/fresh-mixed-67-pooled.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-draws8 docs/results/fresh-draws8-2 \
+		--against docs/results/fresh-mixed-6 docs/results/fresh-mixed-7 --same-prior \
+		$(call keep,docs/results/fresh-draws8-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's

@@ -91,6 +91,9 @@ def pool(runs: list[Path]) -> dict:
     levels = sorted({float(r["noise_level"]) for run in runs for r in csv.DictReader((run / "episodes.csv").open())
                      if r["method"] == "demodiffusion"})
     kinematic, policy = pooled(runs, "kinematic", 0.0), pooled(runs, "policy", 1.0)
+    if not kinematic or not policy:
+        raise ValueError("the runs need kinematic and base-policy (k = 1) rows, which the pooled summary and the "
+                         "paper's rule read; a refinement variant without them goes through --against ... --same-prior")
     by_k = {k: pooled(runs, "demodiffusion", k) for k in levels}
     rule_k, rule = pooled_rule(runs)
     result = {"runs": [str(r) for r in runs], "episodes_per_task": len(next(iter(kinematic.values()))),
@@ -219,7 +222,10 @@ def main() -> None:
             p.error(str(exc))
         return
     if args.pool:
-        print(json.dumps(pool(args.runs) | {"code_version": code_version()}, indent=1))
+        try:
+            print(json.dumps(pool(args.runs) | {"code_version": code_version()}, indent=1))
+        except ValueError as exc:
+            p.error(str(exc))
         return
     if len(args.runs) != 2:
         p.error(f"expected RUN_A RUN_B (2 runs), got {len(args.runs)}; --pool takes any number")

@@ -150,6 +150,8 @@ def test_refinement_variants_of_one_prior_share_its_rule(tmp_path: Path) -> None
                                            ("t", "demodiffusion", 0.4, 10, True), ("t", "demodiffusion", 0.4, 11, True)])]
     with pytest.raises(ValueError, match="same-prior"):
         compare_pooled(a, b)
+    with pytest.raises(ValueError, match="base-policy"):
+        pool(b)
     with pytest.raises(ValueError, match="first side"):
         compare_pooled(b, a)
     r = compare_pooled(a, b, same_prior=True)
