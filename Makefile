@@ -274,6 +274,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-demonstrator-paired.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
 		docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-mixed-all-pooled.json)
+	$(PY) -m bench.compare_results --transitions-plot docs/results/transitions-mixed.png \
+		docs/results/fresh-mixed-all-pooled.json --title "bundled prior, 80 fresh scenes per task (seeds 61000-101000)"
 	# Amendment 6: the 32-variant generalist beside the experts-only one on fresh sets 111000 and 121000.
 	for s in "111000 fresh-v32 fresh-expert-6" "121000 fresh-v32-2 fresh-expert-7"; do set -- $$s; \
 		$(EVAL) --checkpoint $(PRIOR_V32) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
