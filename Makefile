@@ -154,24 +154,27 @@ levers-generalist: install $(PRIOR_EXPERT) $(PRIOR_V32)
 # The network-size lever (docs/results/fidelity-wide.json; about 1.5 hours on one core):
 # the experts-only recipe with a network 1.5x as wide, against the experts-only prior, on
 # the unseen paper tasks; then both widths trained on the paper tasks (bench levers).
-levers-wide: install $(PRIOR_EXPERT)
+# The wide generalist is also evaluated by amendment 6's addendum (make results).
+PRIOR_WIDE := recordings/policy-wide.ckpt
+$(PRIOR_WIDE): | $(STAMP)
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
-	$(VENV)/bin/demodiffusion train --config default-wide --data $(DATASET) --out recordings/policy-wide.ckpt \
-		--threads 1 --resume
+	$(VENV)/bin/demodiffusion train --config default-wide --data $(DATASET) --out $@ --threads 1 --resume
+
+levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json
-	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-wide.ckpt --json
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_WIDE) --json
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
 # docs/protocol.md and its amendments 1-7; each results file records the commit it came
-# from. About 2.5 hours on 2 cores when the five trained ablation priors are present; their
-# datasets and trainings, made first where a prior is absent, add about 3 hours.
+# from. About 3 hours on 2 cores when the six trained ablation priors are present; their
+# datasets and trainings, made first where a prior is absent, add about 4 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
 results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32)
+		$(PRIOR_V32) $(PRIOR_WIDE)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -282,6 +285,9 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		--out docs/results/$$2 || exit 1; \
 		$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
 		--out docs/results/$$3 || exit 1; done
+	for s in "111000 fresh-wide" "121000 fresh-wide-2"; do set -- $$s; \
+		$(EVAL) --checkpoint $(PRIOR_WIDE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$2 || exit 1; done
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_V32) --json $(call keep,docs/results/demo-fidelity-v32.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
 		$(call keep,docs/results/fresh-v32-pooled.json)
@@ -289,6 +295,10 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(call keep,docs/results/fresh-expert-67-pooled.json)
 	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
 		--against docs/results/fresh-expert-6 docs/results/fresh-expert-7 $(call keep,docs/results/fresh-v32-paired.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-wide docs/results/fresh-wide-2 \
+		$(call keep,docs/results/fresh-wide-pooled.json)
+	$(PY) -m bench.compare_results --pool docs/results/fresh-wide docs/results/fresh-wide-2 \
+		--against docs/results/fresh-expert-6 docs/results/fresh-expert-7 $(call keep,docs/results/fresh-wide-paired.json)
 	# Amendment 7: the bundled prior's refinement as the mean of 8 noise draws beside the paper's single draw.
 	for s in "131000 fresh-mixed-6 fresh-draws8" "141000 fresh-mixed-7 fresh-draws8-2"; do set -- $$s; \
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
