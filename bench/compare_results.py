@@ -109,23 +109,30 @@ def pool(runs: list[Path]) -> dict:
 def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = False) -> dict:
     """Prior A's pooled DemoDiffusion (its own rule) against prior B's, and against the
     kinematic baseline, paired by scene (see the module docstring). `same_prior`: A and B
-    are two refinement variants of one prior, so B's runs need no base-policy rows: the
-    rule (which reads only the base policy) is A's for both."""
+    are two refinement variants of one prior, so only one side needs base-policy rows: the
+    rule (which reads only the base policy) is read on A's if it has them, else on B's,
+    and used for both."""
     if len(runs_a) != len(runs_b):
         raise ValueError(f"{len(runs_a)} runs against {len(runs_b)}, expected the same scene sets on both sides")
     kinematic_a, kinematic_b = pooled(runs_a, "kinematic", 0.0), pooled(runs_b, "kinematic", 0.0)
     if kinematic_a != kinematic_b:
         raise ValueError("kinematic outcomes differ between the two sides: not the same scenes (or runs out of order)")
-    for side, runs in (("first", runs_a), ("second", [] if same_prior else runs_b)):
-        if runs and not pooled(runs, "policy", 1.0):
-            raise ValueError(f"the {side} side's runs have no base-policy (k = 1) rows, which the paper's rule reads"
-                             + ("" if side == "first" else "; pass --same-prior if both sides are one prior"))
-    k_a, a = pooled_rule(runs_a)
+    has_policy = {side: bool(pooled(runs, "policy", 1.0)) for side, runs in (("first", runs_a), ("second", runs_b))}
+    if same_prior and not any(has_policy.values()):
+        raise ValueError("neither side's runs have base-policy (k = 1) rows, which the paper's rule reads")
+    for side, ok in has_policy.items():
+        if not same_prior and not ok:
+            raise ValueError(f"the {side} side's runs have no base-policy (k = 1) rows, which the paper's rule reads; "
+                             "pass --same-prior if both sides are one prior")
     if same_prior:
-        by_k = {k: pooled(runs_b, "demodiffusion", k) for k in set(k_a.values())}
-        k_b, b = k_a, {t: by_k[k][t] for t, k in k_a.items()}
+        rule_k, _ = pooled_rule(runs_a if has_policy["first"] else runs_b)
+
+        def at_rule(runs: list[Path]) -> dict[str, list[bool]]:
+            return {t: pooled(runs, "demodiffusion", k)[t] for t, k in rule_k.items()}
+
+        (k_a, a), (k_b, b) = (rule_k, at_rule(runs_a)), (rule_k, at_rule(runs_b))
     else:
-        k_b, b = pooled_rule(runs_b)
+        (k_a, a), (k_b, b) = pooled_rule(runs_a), pooled_rule(runs_b)
     result = {"a": [str(r) for r in runs_a], "b": [str(r) for r in runs_b], "episodes_per_task": len(next(iter(a.values()))),
               "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": True, "same_prior": same_prior}
     for name, ref in (("a_minus_b_demodiffusion_rule", b), ("a_rule_minus_kinematic", kinematic_b)):

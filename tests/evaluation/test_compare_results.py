@@ -154,6 +154,11 @@ def test_refinement_variants_of_one_prior_share_its_rule(tmp_path: Path) -> None
         pool(b)
     with pytest.raises(ValueError, match="first side"):
         compare_pooled(b, a)
+    with pytest.raises(ValueError, match="neither side"):
+        compare_pooled(b, b, same_prior=True)
+    flipped = compare_pooled(b, a, same_prior=True)  # the rule is read on whichever side has the base policy
+    assert flipped["a_rule_k"] == {"t": 0.4} and flipped["a_minus_b_demodiffusion_rule"]["difference"] == pytest.approx(1.0)
+    assert flipped["a_rule_versus_b_rule"]["rescued"] == 2
     r = compare_pooled(a, b, same_prior=True)
     assert r["b_rule_k"] == {"t": 0.4} and r["same_prior"]
     assert r["a_minus_b_demodiffusion_rule"]["difference"] == pytest.approx(-1.0)  # A 0.4: [F, F]; B 0.4: [T, T]
