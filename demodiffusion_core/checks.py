@@ -89,3 +89,10 @@ def check_unit_interval(name: str, value: float, *, open_low: bool = False) -> f
         interval = "(0, 1]" if open_low else "[0, 1]"
         raise ValidationError(f"{name}: {value!r}, expected a number in {interval}")
     return v
+
+
+def check_count(name: str, value: object) -> int:
+    """A whole number >= 1 (an int, not a bool or a float), or a ValidationError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValidationError(f"{name}: {value!r}, expected a whole number >= 1")
+    return int(value)

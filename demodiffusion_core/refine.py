@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from demodiffusion_core.checks import check_unit_interval
+from demodiffusion_core.checks import check_count, check_unit_interval
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.config import DEMONSTRATORS, demonstrator_index
 from demodiffusion_core.policy.policy import DiffusionPolicy
@@ -75,8 +75,7 @@ def refine(
     if demonstrator is None:
         demonstrator = DEMONSTRATORS[0] if k == 1.0 else "person"
     demonstrator_index(demonstrator)  # a clear error for a name no prior knows
-    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or draws < 1:
-        raise ValidationError(f"draws: {draws!r}, expected a whole number >= 1 (noise draws averaged per chunk)")
+    draws = check_count("draws", draws)
     if k == 0.0:
         return chunk.copy()
     batch = chunk[None] if single else chunk

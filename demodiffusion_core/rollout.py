@@ -21,7 +21,7 @@ from typing import Callable, Literal
 import numpy as np
 import torch
 
-from demodiffusion_core.checks import check_unit_interval
+from demodiffusion_core.checks import check_count, check_unit_interval
 from demodiffusion_core.demo import RobotDemo
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.features import observation_vector
@@ -70,8 +70,7 @@ class ExecutorConfig:
         object.__setattr__(self, "noise_level", k)
         if not 1 <= self.open_loop <= self.horizon:
             raise ValidationError(f"open_loop: {self.open_loop}, expected 1..horizon ({self.horizon})")
-        if isinstance(self.draws, bool) or not isinstance(self.draws, int) or self.draws < 1:
-            raise ValidationError(f"draws: {self.draws!r}, expected a whole number >= 1")
+        check_count("draws", self.draws)
 
 
 @dataclass(frozen=True, eq=False)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from demodiffusion_core.checks import check_count
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference, wilson_interval
@@ -74,8 +75,7 @@ class EvalConfig:
         for k in self.noise_levels:
             if not 0 < k < 1:
                 raise ValidationError(f"noise level {k}: expected 0 < k < 1 for demodiffusion")
-        if isinstance(self.draws, bool) or not isinstance(self.draws, int) or self.draws < 1:
-            raise ValidationError(f"draws: {self.draws!r}, expected a whole number >= 1")
+        check_count("draws", self.draws)
 
     def settings(self) -> list[tuple[str, float]]:
         """(method, k) pairs in table order."""
