@@ -12,6 +12,11 @@ LOCK   := constraints.txt
 # `command $(call keep,FILE)`: the command's output replaces FILE only if the command succeeds
 # (a failed or interrupted run leaves the committed file as it was, not truncated).
 keep    = > $(1).tmp && mv $(1).tmp $(1)
+# `$(call pool,RUNS,OUT)`: the runs under docs/results pooled (compare_results --pool) into docs/results/OUT;
+# `$(call paired,RUNS,AGAINST,OUT[,FLAGS])`: the same, against another prior's (or variant's) runs on those scenes.
+pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) $(call keep,docs/results/$(2))
+paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
+	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
 .PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
 
@@ -269,14 +274,10 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 101000 --out docs/results/fresh-demonstrator-2
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 101000 --out docs/results/fresh-mixed-5
-	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
-		$(call keep,docs/results/fresh-demonstrator-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 \
-		$(call keep,docs/results/fresh-mixed-45-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-demonstrator docs/results/fresh-demonstrator-2 \
-		--against docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-demonstrator-paired.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
-		docs/results/fresh-mixed-4 docs/results/fresh-mixed-5 $(call keep,docs/results/fresh-mixed-all-pooled.json)
+	$(call pool,fresh-demonstrator fresh-demonstrator-2,fresh-demonstrator-pooled.json)
+	$(call pool,fresh-mixed-4 fresh-mixed-5,fresh-mixed-45-pooled.json)
+	$(call paired,fresh-demonstrator fresh-demonstrator-2,fresh-mixed-4 fresh-mixed-5,fresh-demonstrator-paired.json)
+	$(call pool,fresh-mixed fresh-mixed-2 fresh-mixed-3 fresh-mixed-4 fresh-mixed-5,fresh-mixed-all-pooled.json)
 	$(PY) -m bench.compare_results --transitions-plot docs/results/transitions-mixed.png \
 		docs/results/fresh-mixed-all-pooled.json --title "bundled prior, 80 fresh scenes per task (seeds 61000-101000)"
 	# Amendment 6: the 32-variant generalist beside the experts-only one on fresh sets 111000 and 121000.
@@ -289,16 +290,11 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(EVAL) --checkpoint $(PRIOR_WIDE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
 		--out docs/results/$$2 || exit 1; done
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_V32) --json $(call keep,docs/results/demo-fidelity-v32.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
-		$(call keep,docs/results/fresh-v32-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-expert-6 docs/results/fresh-expert-7 \
-		$(call keep,docs/results/fresh-expert-67-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-v32 docs/results/fresh-v32-2 \
-		--against docs/results/fresh-expert-6 docs/results/fresh-expert-7 $(call keep,docs/results/fresh-v32-paired.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-wide docs/results/fresh-wide-2 \
-		$(call keep,docs/results/fresh-wide-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-wide docs/results/fresh-wide-2 \
-		--against docs/results/fresh-expert-6 docs/results/fresh-expert-7 $(call keep,docs/results/fresh-wide-paired.json)
+	$(call pool,fresh-v32 fresh-v32-2,fresh-v32-pooled.json)
+	$(call pool,fresh-expert-6 fresh-expert-7,fresh-expert-67-pooled.json)
+	$(call paired,fresh-v32 fresh-v32-2,fresh-expert-6 fresh-expert-7,fresh-v32-paired.json)
+	$(call pool,fresh-wide fresh-wide-2,fresh-wide-pooled.json)
+	$(call paired,fresh-wide fresh-wide-2,fresh-expert-6 fresh-expert-7,fresh-wide-paired.json)
 	# Amendment 7: the bundled prior's refinement as the mean of 8 noise draws beside the paper's single draw.
 	for s in "131000 fresh-mixed-6 fresh-draws8" "141000 fresh-mixed-7 fresh-draws8-2"; do set -- $$s; \
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
@@ -306,11 +302,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		|| exit 1; done
 	$(VENV)/bin/demodiffusion bench fidelity --draws 8 --json $(call keep,docs/results/fidelity-draws8.json)
 	$(PY) -m bench.demo_fidelity --draws 8 --json $(call keep,docs/results/demo-fidelity-draws8.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed-6 docs/results/fresh-mixed-7 \
-		$(call keep,docs/results/fresh-mixed-67-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-draws8 docs/results/fresh-draws8-2 \
-		--against docs/results/fresh-mixed-6 docs/results/fresh-mixed-7 --same-prior \
-		$(call keep,docs/results/fresh-draws8-paired.json)
+	$(call pool,fresh-mixed-6 fresh-mixed-7,fresh-mixed-67-pooled.json)
+	$(call paired,fresh-draws8 fresh-draws8-2,fresh-mixed-6 fresh-mixed-7,fresh-draws8-paired.json,--same-prior)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
