@@ -197,18 +197,15 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	# Amendment 2: a second fresh seed set, pooled with the first.
 	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 71000 --out docs/results/fresh-start-2
-	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
-		$(call keep,docs/results/fresh-pooled.json)
+	$(call pool,fresh-start fresh-start-2,fresh-pooled.json)
 	# Amendment 4: the bundled (mixed) generalist on three fresh sets, the experts-only one beside it on 81000.
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 81000 --out docs/results/fresh-mixed-3
 	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
 		--seed 81000 --out docs/results/fresh-expert-3
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-mixed
 	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 71000 --out docs/results/fresh-mixed-2
-	$(PY) -m bench.compare_results --pool docs/results/fresh-mixed docs/results/fresh-mixed-2 docs/results/fresh-mixed-3 \
-		$(call keep,docs/results/fresh-mixed-pooled.json)
-	$(PY) -m bench.compare_results --pool docs/results/fresh-start docs/results/fresh-start-2 \
-		docs/results/fresh-expert-3 $(call keep,docs/results/fresh-expert-pooled.json)
+	$(call pool,fresh-mixed fresh-mixed-2 fresh-mixed-3,fresh-mixed-pooled.json)
+	$(call pool,fresh-start fresh-start-2 fresh-expert-3,fresh-expert-pooled.json)
 	$(PY) -m bench.compare_results docs/results/fresh-mixed-3 docs/results/fresh-expert-3 \
 		$(call keep,docs/results/fresh-mixed-3/paired.json)
 	$(PY) -m bench.compare_results --plot docs/results/fresh-pooled-priors.png docs/results/fresh-expert-pooled.json \

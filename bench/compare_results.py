@@ -23,8 +23,8 @@ first's kinematic checked to match the second's one for one (docs/protocol.md, a
 also the paired difference at each k both sides ran, and the scenes where the first's rule
 succeeded and the second's failed ("rescued") and the reverse ("lost"). With `--same-prior`
 the two sides are refinement variants of one prior (e.g. `eval --draws 8` against the
-paper's single draw; amendment 7): the second side needs no base-policy rows, and the
-rule read on the first side's base policy is used for both.
+paper's single draw; amendment 7): only one side needs base-policy rows, and the rule read
+on that base policy (the first side's if both have it) is used for both.
 
 `python -m bench.compare_results --identical RUN_A RUN_B`: the same eval command run twice
 (e.g. at two commits); reports whether every episode's success and step count match, with
@@ -82,14 +82,19 @@ def transitions(refined: dict[str, list[bool]], kinematic: dict[str, list[bool]]
             "scenes": sum(len(v) for v in kinematic.values()), "per_task": per_task}
 
 
+def demodiffusion_levels(runs: list[Path]) -> list[float]:
+    """The DemoDiffusion noise levels k that any of `runs` evaluated, in increasing order."""
+    return sorted({float(r["noise_level"]) for run in runs for r in csv.DictReader((run / "episodes.csv").open())
+                   if r["method"] == "demodiffusion"})
+
+
 def pool(runs: list[Path]) -> dict:
     """The pooled summary of `runs` (see the module docstring)."""
     def summary(o: dict[str, list[bool]]) -> dict:
         return {"success_rate": sum(sum(v) / len(v) for v in o.values()) / len(o), "ci95": list(bootstrap_average(o)),
                 "per_task": {t: sum(v) / len(v) for t, v in o.items()}}
 
-    levels = sorted({float(r["noise_level"]) for run in runs for r in csv.DictReader((run / "episodes.csv").open())
-                     if r["method"] == "demodiffusion"})
+    levels = demodiffusion_levels(runs)
     kinematic, policy = pooled(runs, "kinematic", 0.0), pooled(runs, "policy", 1.0)
     if not kinematic or not policy:
         raise ValueError("the runs need kinematic and base-policy (k = 1) rows, which the pooled summary and the "
@@ -138,9 +143,7 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     for name, ref in (("a_minus_b_demodiffusion_rule", b), ("a_rule_minus_kinematic", kinematic_b)):
         d, lo, hi = bootstrap_difference(a, ref)
         result[name] = {"difference": d, "ci95": [lo, hi]}
-    levels = sorted({float(r["noise_level"]) for run in runs_a + runs_b for r in csv.DictReader((run / "episodes.csv").open())
-                     if r["method"] == "demodiffusion"})
-    for k in levels:
+    for k in demodiffusion_levels(runs_a + runs_b):
         at_a, at_b = pooled(runs_a, "demodiffusion", k), pooled(runs_b, "demodiffusion", k)
         if at_a and at_b:
             d, lo, hi = bootstrap_difference(at_a, at_b)
@@ -193,7 +196,7 @@ def main() -> None:
     p.add_argument("--against", type=Path, nargs="+", metavar="RUN",
                    help="with --pool: another prior's runs on the same scene sets, in the same order")
     p.add_argument("--same-prior", action="store_true", help="with --against: the two sides are refinement variants "
-                   "of one prior (e.g. eval --draws), so the rule is read on the first side's base policy for both")
+                   "of one prior (e.g. eval --draws): the rule is read on the base policy of the side that has it, for both")
     p.add_argument("--plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of priors on the "
                    "same scenes: draw them side by side per task")
     p.add_argument("--transitions-plot", type=Path, metavar="PNG", help="RUNS is one pooled summary (--pool's JSON): "
