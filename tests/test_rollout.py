@@ -48,6 +48,19 @@ def test_kinematic_replays_a_clean_demo(bear, solver) -> None:
     np.testing.assert_allclose(episode.tcp_path[0], demo.retargeted.tcp_poses[0, :3, 3], atol=5e-3)
 
 
+def test_open_loop_one_replans_every_step(bear, solver) -> None:
+    """open_loop = 1 (the authors' release): one action per re-plan, each re-plan's chunk built
+    from where the robot is, and the episode as long as with 8 per re-plan."""
+    task, human, demo = bear
+    env = TaskEnv(task, human.layout)
+    episode = execute(env, demo, ExecutorConfig(method="kinematic", open_loop=1), solver=solver)
+    env.close()
+    assert episode.steps == demo.retargeted.num_frames - 1
+    assert len(episode.replans) == episode.steps
+    assert all(r.executed.shape == (1, 8) for r in episode.replans)
+    assert [r.frame for r in episode.replans[:4]] == [0, 1, 2, 3]
+
+
 def test_start_q_overrides_where_the_arm_starts(bear, solver) -> None:
     """Diagnostics (bench.start_states) start the arm elsewhere; the demo still sets the length."""
     task, human, demo = bear

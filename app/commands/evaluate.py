@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-levels", type=_floats, default=(0.2, 0.4), help="k values for demodiffusion")
     p.add_argument("--draws", type=int, default=1, help="noise draws averaged per refined chunk (1: the paper's "
                    "DemoDiffusion; more keeps what the draws share and averages out each draw's own noise)")
+    p.add_argument("--open-loop", type=int, default=8, help="actions executed per re-plan, for every method (default 8, "
+                   "the paper's; 1 re-plans every step, as the authors' release does)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per seed group")
     p.add_argument("--seeds", type=int, default=3, help="number of seed groups")
     p.add_argument("--seed", type=int, default=0, help="base evaluation seed")
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         noise_levels=args.noise_levels, episodes=args.episodes, seeds=args.seeds, base_seed=args.seed,
         checkpoint=args.policy or (str(args.checkpoint) if args.checkpoint else None), workers=args.workers,
         spread=args.spread, keypoint_shift_m=args.keypoint_shift, variant=args.variant, ray_address=args.ray,
-        draws=args.draws,
+        draws=args.draws, open_loop=args.open_loop,
     )
     report = evaluate(config)
     result = {"results": list(report.rows), "averages": report.averages(), "seconds": report.seconds}

@@ -21,6 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", metavar="ws://HOST:PORT", help="use a remote policy server (`demodiffusion policy serve`) "
                    "instead of a checkpoint, for every method")
     p.add_argument("--draws", type=int, default=1, help="noise draws averaged per refined chunk (1: the paper's method)")
+    p.add_argument("--open-loop", type=int, default=8, help="actions executed per re-plan (default 8; 1: every step)")
     p.add_argument("--plot", type=Path, help="write the TCP paths of every method as a PNG")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -39,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     task = make_task(args.task)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    configs = [ExecutorConfig(method=m, noise_level=args.noise_level, seed=args.seed, draws=args.draws)  # type: ignore[arg-type]
+    configs = [ExecutorConfig(method=m, noise_level=args.noise_level, seed=args.seed, draws=args.draws,
+                               open_loop=args.open_loop)  # type: ignore[arg-type]
                for m in methods]
     policy = None
     if any(c.noise_level > 0 for c in configs):
@@ -59,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
                         "steps": episode.steps, "seconds": episode.seconds,
                         "plan_ms_mean": 1e3 * float(np.mean([r.plan_seconds for r in episode.replans]))})
     out = {"task": task.name, "prompt": task.prompt, "seed": args.seed, "demo_frames": demo.retargeted.num_frames,
-           "draws": args.draws, "rollouts": results, "seconds": time.perf_counter() - start}
+           "draws": args.draws, "open_loop": args.open_loop, "rollouts": results, "seconds": time.perf_counter() - start}
     if args.plot:
         from demodiffusion_core.evaluation.rollout_plot import plot_rollouts
 

@@ -76,6 +76,7 @@ class EvalConfig:
             if not 0 < k < 1:
                 raise ValidationError(f"noise level {k}: expected 0 < k < 1 for demodiffusion")
         check_count("draws", self.draws)
+        check_count("open_loop", self.open_loop)
 
     def settings(self) -> list[tuple[str, float]]:
         """(method, k) pairs in table order."""

@@ -58,7 +58,8 @@ def test_sweep_plot(report, tmp_path) -> None:
 
 
 @pytest.mark.parametrize("kwargs, match", [(dict(episodes=0), "episodes"), (dict(methods=("magic",)), "method"),
-                                           (dict(noise_levels=(1.0,)), "0 < k < 1"), (dict(draws=0), "draws")])
+                                           (dict(noise_levels=(1.0,)), "0 < k < 1"), (dict(draws=0), "draws"),
+                                           (dict(open_loop=0), "open_loop")])
 def test_bad_configs(kwargs, match) -> None:
     with pytest.raises(ValidationError, match=match):
         EvalConfig(tasks=("a",), **kwargs)
@@ -66,13 +67,14 @@ def test_bad_configs(kwargs, match) -> None:
 
 def test_eval_cli_kinematic_runs_for_real(capsys, tmp_path) -> None:
     code = main(["eval", "--tasks", "pick_bear", "--methods", "kinematic", "--episodes", "1", "--seeds", "1",
-                 "--workers", "1", "--out", str(tmp_path / "res"), "--json"])
+                 "--workers", "1", "--open-loop", "1", "--out", str(tmp_path / "res"), "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     (row,) = out["results"]
     assert {"task", "method", "noise_level", "episodes", "success_rate"} <= set(row)
     assert row["method"] == "kinematic" and row["noise_level"] == 0.0 and row["episodes"] == 1
     assert (tmp_path / "res" / "results.csv").is_file() and (tmp_path / "res" / "episodes.csv").is_file()
+    assert json.loads((tmp_path / "res" / "results.json").read_text())["config"]["open_loop"] == 1
 
 
 def test_eval_job_runs_with_the_configs_draws(monkeypatch) -> None:
