@@ -24,7 +24,12 @@ also the paired difference at each k both sides ran, and the scenes where the fi
 succeeded and the second's failed ("rescued") and the reverse ("lost"). With `--same-prior`
 the two sides are refinement variants of one prior (e.g. `eval --draws 8` against the
 paper's single draw; amendment 7): only one side needs base-policy rows, and the rule read
-on that base policy (the first side's if both have it) is used for both.
+on that base policy (the first side's if both have it) is used for both. If the sides ran
+different executors (`eval --open-loop`; amendment 8), their kinematic outcomes may differ:
+the first side's rule is then also compared with its own kinematic baseline, and the two
+kinematic baselines with each other. Every comparison also reports the better baseline
+(the highest average of either side's kinematic and the base policy, the first side's if it
+has one) and the first side's rule against it.
 
 `python -m bench.compare_results --identical RUN_A RUN_B`: the same eval command run twice
 (e.g. at two commits); reports whether every episode's success and step count match, with
@@ -82,6 +87,12 @@ def transitions(refined: dict[str, list[bool]], kinematic: dict[str, list[bool]]
             "scenes": sum(len(v) for v in kinematic.values()), "per_task": per_task}
 
 
+def open_loop(run: Path) -> int:
+    """Actions executed per re-plan in `run` (its results.json config; 8, the default, for
+    runs that predate the option)."""
+    return int(json.loads((run / "results.json").read_text()).get("config", {}).get("open_loop", 8))
+
+
 def demodiffusion_levels(runs: list[Path]) -> list[float]:
     """The DemoDiffusion noise levels k that any of `runs` evaluated, in increasing order."""
     return sorted({float(r["noise_level"]) for run in runs for r in csv.DictReader((run / "episodes.csv").open())
@@ -120,8 +131,11 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     if len(runs_a) != len(runs_b):
         raise ValueError(f"{len(runs_a)} runs against {len(runs_b)}, expected the same scene sets on both sides")
     kinematic_a, kinematic_b = pooled(runs_a, "kinematic", 0.0), pooled(runs_b, "kinematic", 0.0)
-    if kinematic_a != kinematic_b:
-        raise ValueError("kinematic outcomes differ between the two sides: not the same scenes (or runs out of order)")
+    executors = {side: sorted({open_loop(r) for r in runs}) for side, runs in (("a", runs_a), ("b", runs_b))}
+    other_executor = same_prior and executors["a"] != executors["b"]
+    if kinematic_a != kinematic_b and not (other_executor and kinematic_a):
+        raise ValueError("kinematic outcomes differ between the two sides: not the same scenes (or runs out of order)"
+                         + ("" if other_executor else "; sides with different --open-loop need --same-prior"))
     has_policy = {side: bool(pooled(runs, "policy", 1.0)) for side, runs in (("first", runs_a), ("second", runs_b))}
     if same_prior and not any(has_policy.values()):
         raise ValueError("neither side's runs have base-policy (k = 1) rows, which the paper's rule reads")
@@ -139,10 +153,22 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     else:
         (k_a, a), (k_b, b) = pooled_rule(runs_a), pooled_rule(runs_b)
     result = {"a": [str(r) for r in runs_a], "b": [str(r) for r in runs_b], "episodes_per_task": len(next(iter(a.values()))),
-              "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": True, "same_prior": same_prior}
-    for name, ref in (("a_minus_b_demodiffusion_rule", b), ("a_rule_minus_kinematic", kinematic_b)):
-        d, lo, hi = bootstrap_difference(a, ref)
+              "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": kinematic_a == kinematic_b,
+              "same_prior": same_prior, "a_open_loop": executors["a"], "b_open_loop": executors["b"]}
+    references = [("a_minus_b_demodiffusion_rule", a, b), ("a_rule_minus_kinematic", a, kinematic_b)]
+    if kinematic_a != kinematic_b:  # A ran another executor: its own kinematic baseline too
+        references += [("a_rule_minus_a_kinematic", a, kinematic_a), ("a_kinematic_minus_b_kinematic", kinematic_a, kinematic_b)]
+        result["a_rule_versus_a_kinematic"] = transitions(a, kinematic_a)
+    for name, x, ref in references:
+        d, lo, hi = bootstrap_difference(x, ref)
         result[name] = {"difference": d, "ci95": [lo, hi]}
+    policy = pooled(runs_a if has_policy["first"] else runs_b, "policy", 1.0)
+    baselines = {n: o for n, o in (("b_kinematic", kinematic_b), ("a_kinematic", kinematic_a), ("policy", policy)) if o}
+    average = lambda o: sum(sum(v) / len(v) for v in o.values()) / len(o)  # noqa: E731
+    better = max(baselines, key=lambda name: average(baselines[name]))
+    d, lo, hi = bootstrap_difference(a, baselines[better])
+    result["better_baseline"] = better
+    result["a_rule_minus_better_baseline"] = {"difference": d, "ci95": [lo, hi]}
     for k in demodiffusion_levels(runs_a + runs_b):
         at_a, at_b = pooled(runs_a, "demodiffusion", k), pooled(runs_b, "demodiffusion", k)
         if at_a and at_b:

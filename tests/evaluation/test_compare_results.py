@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.compare_results import compare, compare_pooled, identical, outcomes, pool
+from bench.compare_results import compare, compare_pooled, identical, open_loop, outcomes, pool
 
 FIELDS = ["task", "method", "noise_level", "seed_group", "eval_seed", "success", "steps", "seconds", "error"]
 
@@ -164,6 +164,31 @@ def test_refinement_variants_of_one_prior_share_its_rule(tmp_path: Path) -> None
     assert r["a_minus_b_demodiffusion_rule"]["difference"] == pytest.approx(-1.0)  # A 0.4: [F, F]; B 0.4: [T, T]
     assert r["a_minus_b_demodiffusion_0.2"]["difference"] == pytest.approx(-0.5)
     assert r["a_rule_versus_b_rule"] == {"rescued": 0, "lost": 2, "scenes": 2, "per_task": {"t": {"rescued": 0, "lost": 2}}}
+
+
+def test_a_variant_on_another_executor_keeps_its_own_kinematic_baseline(tmp_path: Path) -> None:
+    """--same-prior with sides run at different --open-loop (amendment 8): the kinematic
+    outcomes may differ; the first side's rule is read against both kinematic baselines and
+    the better baseline, and the two kinematic baselines against each other."""
+    a = [_run(tmp_path / "a", {"t": 0.2}, [("t", "kinematic", 0.0, 10, True), ("t", "kinematic", 0.0, 11, True),
+                                           ("t", "demodiffusion", 0.2, 10, True), ("t", "demodiffusion", 0.2, 11, False)])]
+    b = [_run(tmp_path / "b", {"t": 0.2}, [("t", "kinematic", 0.0, 10, False), ("t", "kinematic", 0.0, 11, False),
+                                           ("t", "policy", 1.0, 10, False), ("t", "policy", 1.0, 11, False),
+                                           ("t", "demodiffusion", 0.2, 10, False), ("t", "demodiffusion", 0.2, 11, False)])]
+    with pytest.raises(ValueError, match="kinematic outcomes differ"):  # both at the default 8 per re-plan
+        compare_pooled(a, b, same_prior=True)
+    results = json.loads((a[0] / "results.json").read_text()) | {"config": {"open_loop": 1}}
+    (a[0] / "results.json").write_text(json.dumps(results))
+    assert open_loop(a[0]) == 1 and open_loop(b[0]) == 8
+    with pytest.raises(ValueError, match="kinematic outcomes differ"):  # two priors must share the scenes' kinematic
+        compare_pooled(a, b)
+    r = compare_pooled(a, b, same_prior=True)
+    assert not r["kinematic_matches"] and r["a_open_loop"] == [1] and r["b_open_loop"] == [8]
+    assert r["a_rule_minus_kinematic"]["difference"] == pytest.approx(0.5)  # A rule [T, F] against B's [F, F]
+    assert r["a_rule_minus_a_kinematic"]["difference"] == pytest.approx(-0.5)  # against A's own [T, T]
+    assert r["a_kinematic_minus_b_kinematic"]["difference"] == pytest.approx(1.0)
+    assert r["better_baseline"] == "a_kinematic" and r["a_rule_minus_better_baseline"]["difference"] == pytest.approx(-0.5)
+    assert r["a_rule_versus_a_kinematic"]["lost"] == 1 and r["a_rule_versus_a_kinematic"]["rescued"] == 0
 
 
 def test_identical_compares_two_runs_episode_by_episode(tmp_path: Path) -> None:
