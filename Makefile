@@ -301,6 +301,13 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(PY) -m bench.demo_fidelity --draws 8 --json $(call keep,docs/results/demo-fidelity-draws8.json)
 	$(call pool,fresh-mixed-6 fresh-mixed-7,fresh-mixed-67-pooled.json)
 	$(call paired,fresh-draws8 fresh-draws8-2,fresh-mixed-6 fresh-mixed-7,fresh-draws8-paired.json,--same-prior)
+	# Amendment 8: the bundled prior's DemoDiffusion re-planning every step beside 8 actions per re-plan.
+	for s in "151000 fresh-mixed-8 fresh-replan1" "161000 fresh-mixed-8-2 fresh-replan1-2"; do set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
+		|| exit 1; done
+	$(call pool,fresh-mixed-8 fresh-mixed-8-2,fresh-mixed-8-pooled.json)
+	$(call paired,fresh-replan1 fresh-replan1-2,fresh-mixed-8 fresh-mixed-8-2,fresh-replan1-paired.json,--same-prior)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
