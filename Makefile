@@ -306,6 +306,7 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
+	$(PY) -m bench.closed_loop_fidelity --json $(call keep,docs/results/closed-loop-fidelity.json)
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2,fresh-mixed-8-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2,fresh-mixed-8 fresh-mixed-8-2,fresh-replan1-paired.json,--same-prior)
 
