@@ -172,7 +172,7 @@ levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 
 # Every table and figure of the README's Results from the current code, under
 # docs/protocol.md and its amendments 1-7; each results file records the commit it came
-# from. About 3 hours on 2 cores when the six trained ablation priors are present; their
+# from. About 4.5 hours on 2 cores when the six trained ablation priors are present; their
 # datasets and trainings, made first where a prior is absent, add about 4 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
@@ -309,6 +309,14 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(PY) -m bench.closed_loop_fidelity --json $(call keep,docs/results/closed-loop-fidelity.json)
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2,fresh-mixed-8-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2,fresh-mixed-8 fresh-mixed-8-2,fresh-replan1-paired.json,--same-prior)
+	# Amendment 9: amendment 8 replicated on fresh sets 171000 and 181000, alone and pooled with amendment 8's.
+	for s in "171000 fresh-mixed-9 fresh-replan1-3" "181000 fresh-mixed-9-2 fresh-replan1-4"; do set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
+		|| exit 1; done
+	$(call paired,fresh-replan1-3 fresh-replan1-4,fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-9-paired.json,--same-prior)
+	$(call paired,fresh-replan1 fresh-replan1-2 fresh-replan1-3 fresh-replan1-4,fresh-mixed-8 fresh-mixed-8-2 \
+		fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-89-paired.json,--same-prior)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
