@@ -184,3 +184,16 @@ def test_limits_hold_whatever_the_policy_outputs(bear, solver, tiny_policy, monk
     assert np.all(np.abs(dq) <= limits.velocity * 1.3)
     assert np.all(np.abs(np.diff(q, axis=0)) * 15.0 <= limits.velocity * 1.3)
     assert np.all(tcp >= np.array(box.lower) - 0.01) and np.all(tcp <= np.array(box.upper) + 0.01)
+
+
+def test_rollout_cli_takes_open_loop(capsys) -> None:
+    """`rollout --open-loop 1` re-plans every step and says so in its JSON; a bad value is refused."""
+    import json
+
+    from app.cli import main
+
+    assert main(["rollout", "--task", "pick_bear", "--methods", "kinematic", "--open-loop", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["open_loop"] == 1 and out["rollouts"][0]["steps"] > 100
+    assert main(["rollout", "--task", "pick_bear", "--methods", "kinematic", "--open-loop", "0", "--json"]) == 2
+    assert "open_loop: 0, expected 1..horizon" in capsys.readouterr().err
