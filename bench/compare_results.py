@@ -78,6 +78,11 @@ def pooled_rule(runs: list[Path]) -> tuple[dict[str, float], dict[str, list[bool
     return rule_k, {t: by_k[k][t] for t, k in rule_k.items()}
 
 
+def task_average(outcomes: dict[str, list[bool]]) -> float:
+    """The success rate averaged over tasks (each task's own rate, equally weighted)."""
+    return sum(sum(v) / len(v) for v in outcomes.values()) / len(outcomes)
+
+
 def transitions(refined: dict[str, list[bool]], kinematic: dict[str, list[bool]]) -> dict:
     """Per task and in all, the scenes refinement rescued (kinematic failed, refined
     succeeded) and lost (kinematic succeeded, refined failed), paired scene by scene."""
@@ -102,7 +107,7 @@ def demodiffusion_levels(runs: list[Path]) -> list[float]:
 def pool(runs: list[Path]) -> dict:
     """The pooled summary of `runs` (see the module docstring)."""
     def summary(o: dict[str, list[bool]]) -> dict:
-        return {"success_rate": sum(sum(v) / len(v) for v in o.values()) / len(o), "ci95": list(bootstrap_average(o)),
+        return {"success_rate": task_average(o), "ci95": list(bootstrap_average(o)),
                 "per_task": {t: sum(v) / len(v) for t, v in o.items()}}
 
     levels = demodiffusion_levels(runs)
@@ -132,10 +137,11 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
         raise ValueError(f"{len(runs_a)} runs against {len(runs_b)}, expected the same scene sets on both sides")
     kinematic_a, kinematic_b = pooled(runs_a, "kinematic", 0.0), pooled(runs_b, "kinematic", 0.0)
     executors = {side: sorted({open_loop(r) for r in runs}) for side, runs in (("a", runs_a), ("b", runs_b))}
-    other_executor = same_prior and executors["a"] != executors["b"]
-    if kinematic_a != kinematic_b and not (other_executor and kinematic_a):
-        raise ValueError("kinematic outcomes differ between the two sides: not the same scenes (or runs out of order)"
-                         + ("" if other_executor else "; sides with different --open-loop need --same-prior"))
+    other_executor = executors["a"] != executors["b"]
+    if kinematic_a != kinematic_b and not (same_prior and other_executor and kinematic_a):
+        raise ValueError("kinematic outcomes differ between the two sides: "
+                         + ("they ran different --open-loop, which only --same-prior compares" if other_executor
+                            else "not the same scenes (or runs out of order)"))
     has_policy = {side: bool(pooled(runs, "policy", 1.0)) for side, runs in (("first", runs_a), ("second", runs_b))}
     if same_prior and not any(has_policy.values()):
         raise ValueError("neither side's runs have base-policy (k = 1) rows, which the paper's rule reads")
@@ -164,8 +170,7 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
         result[name] = {"difference": d, "ci95": [lo, hi]}
     policy = pooled(runs_a if has_policy["first"] else runs_b, "policy", 1.0)
     baselines = {n: o for n, o in (("b_kinematic", kinematic_b), ("a_kinematic", kinematic_a), ("policy", policy)) if o}
-    average = lambda o: sum(sum(v) / len(v) for v in o.values()) / len(o)  # noqa: E731
-    better = max(baselines, key=lambda name: average(baselines[name]))
+    better = max(baselines, key=lambda name: task_average(baselines[name]))
     d, lo, hi = bootstrap_difference(a, baselines[better])
     result["better_baseline"] = better
     result["a_rule_minus_better_baseline"] = {"difference": d, "ci95": [lo, hi]}
@@ -204,7 +209,7 @@ def outcomes(run: Path, method: str, rule: bool) -> dict[str, list[bool]]:
 def compare(run_a: Path, run_b: Path) -> dict:
     """RUN_A's DemoDiffusion (rule k) against RUN_B's kinematic and DemoDiffusion (rule k)."""
     a = outcomes(run_a, "demodiffusion", rule=True)
-    result = {"a": str(run_a), "b": str(run_b), "a_demodiffusion_rule": sum(sum(v) / len(v) for v in a.values()) / len(a),
+    result = {"a": str(run_a), "b": str(run_b), "a_demodiffusion_rule": task_average(a),
               "a_demodiffusion_rule_ci95": list(bootstrap_average(a))}
     for name, method, rule in (("kinematic", "kinematic", False), ("demodiffusion_rule", "demodiffusion", True)):
         b = outcomes(run_b, method, rule)

@@ -180,7 +180,7 @@ def test_a_variant_on_another_executor_keeps_its_own_kinematic_baseline(tmp_path
     results = json.loads((a[0] / "results.json").read_text()) | {"config": {"open_loop": 1}}
     (a[0] / "results.json").write_text(json.dumps(results))
     assert open_loop(a[0]) == 1 and open_loop(b[0]) == 8
-    with pytest.raises(ValueError, match="kinematic outcomes differ"):  # two priors must share the scenes' kinematic
+    with pytest.raises(ValueError, match="different --open-loop, which only --same-prior"):  # two priors share it
         compare_pooled(a, b)
     r = compare_pooled(a, b, same_prior=True)
     assert not r["kinematic_matches"] and r["a_open_loop"] == [1] and r["b_open_loop"] == [8]
