@@ -315,6 +315,7 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
 	$(call paired,fresh-replan1-3 fresh-replan1-4,fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-9-paired.json,--same-prior)
+	$(call pool,fresh-mixed-8 fresh-mixed-8-2 fresh-mixed-9 fresh-mixed-9-2,fresh-mixed-89-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2 fresh-replan1-3 fresh-replan1-4,fresh-mixed-8 fresh-mixed-8-2 \
 		fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-89-paired.json,--same-prior)
 
