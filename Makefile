@@ -307,6 +307,7 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
 	$(PY) -m bench.closed_loop_fidelity --json $(call keep,docs/results/closed-loop-fidelity.json)
+	$(PY) -m bench.grasp_offsets --task iron_right --json $(call keep,docs/results/grasp-offsets-iron_right.json)
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2,fresh-mixed-8-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2,fresh-mixed-8 fresh-mixed-8-2,fresh-replan1-paired.json,--same-prior)
 	# Amendment 9: amendment 8 replicated on fresh sets 171000 and 181000, alone and pooled with amendment 8's.
