@@ -57,9 +57,10 @@ def run(checkpoint: str | None, scenes: int, base_seed: int, open_loops: tuple[i
     names = tasks or tuple(TASK_CLASSES)
     deviations: dict[tuple[int, float], list[np.ndarray]] = {(n, k): [] for n in open_loops for k in LEVELS}
     per_task: dict[tuple[int, float], dict[str, list[np.ndarray]]] = {key: {} for key in deviations}
+    demos = {name: (make_task(name), task_demo(name)) for name in names}  # one demo per task, synthesized once
     jobs = [(name, seed, n) for name in names for seed in range(base_seed, base_seed + scenes) for n in open_loops]
     for name, seed, n in tqdm(jobs, desc="closed-loop fidelity", unit="scene"):
-        task, demo = make_task(name), task_demo(name)
+        task, demo = demos[name]
 
         def path(method: str, k: float) -> np.ndarray:
             env = TaskEnv(task, episode_layout(task, seed, stream="eval", spread=1.0, distractors=2))

@@ -70,10 +70,12 @@ def pooled(runs: list[Path], method: str, k: float | None = None) -> dict[str, l
     return {t: [o for part in parts for o in part[t]] for t in parts[0]}
 
 
-def pooled_rule(runs: list[Path]) -> tuple[dict[str, float], dict[str, list[bool]]]:
-    """The paper's k per task read on the pooled base policy, and DemoDiffusion's pooled
-    outcomes at that k."""
-    rule_k = {t: 0.2 if not any(v) else 0.4 for t, v in pooled(runs, "policy", 1.0).items()}
+def pooled_rule(runs: list[Path], rule_k: dict[str, float] | None = None) -> tuple[dict[str, float], dict[str, list[bool]]]:
+    """The paper's k per task read on the pooled base policy (or `rule_k`, when given: a
+    rule read on another run set of the same prior), and DemoDiffusion's pooled outcomes at
+    that k."""
+    if rule_k is None:
+        rule_k = {t: 0.2 if not any(v) else 0.4 for t, v in pooled(runs, "policy", 1.0).items()}
     by_k = {k: pooled(runs, "demodiffusion", k) for k in set(rule_k.values())}
     return rule_k, {t: by_k[k][t] for t, k in rule_k.items()}
 
@@ -142,7 +144,8 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
         raise ValueError("kinematic outcomes differ between the two sides: "
                          + ("they ran different --open-loop, which only --same-prior compares" if other_executor
                             else "not the same scenes (or runs out of order)"))
-    has_policy = {side: bool(pooled(runs, "policy", 1.0)) for side, runs in (("first", runs_a), ("second", runs_b))}
+    policies = {side: pooled(runs, "policy", 1.0) for side, runs in (("first", runs_a), ("second", runs_b))}
+    has_policy = {side: bool(o) for side, o in policies.items()}
     if same_prior and not any(has_policy.values()):
         raise ValueError("neither side's runs have base-policy (k = 1) rows, which the paper's rule reads")
     for side, ok in has_policy.items():
@@ -150,12 +153,10 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
             raise ValueError(f"the {side} side's runs have no base-policy (k = 1) rows, which the paper's rule reads; "
                              "pass --same-prior if both sides are one prior")
     if same_prior:
-        rule_k, _ = pooled_rule(runs_a if has_policy["first"] else runs_b)
-
-        def at_rule(runs: list[Path]) -> dict[str, list[bool]]:
-            return {t: pooled(runs, "demodiffusion", k)[t] for t, k in rule_k.items()}
-
-        (k_a, a), (k_b, b) = (rule_k, at_rule(runs_a)), (rule_k, at_rule(runs_b))
+        k_a, a = pooled_rule(runs_a if has_policy["first"] else runs_b)
+        if not has_policy["first"]:
+            k_a, a = pooled_rule(runs_a, k_a)
+        k_b, b = pooled_rule(runs_b, k_a)
     else:
         (k_a, a), (k_b, b) = pooled_rule(runs_a), pooled_rule(runs_b)
     result = {"a": [str(r) for r in runs_a], "b": [str(r) for r in runs_b], "episodes_per_task": len(next(iter(a.values()))),
@@ -168,7 +169,7 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     for name, x, ref in references:
         d, lo, hi = bootstrap_difference(x, ref)
         result[name] = {"difference": d, "ci95": [lo, hi]}
-    policy = pooled(runs_a if has_policy["first"] else runs_b, "policy", 1.0)
+    policy = policies["first"] or policies["second"]
     baselines = {n: o for n, o in (("b_kinematic", kinematic_b), ("a_kinematic", kinematic_a), ("policy", policy)) if o}
     better = max(baselines, key=lambda name: task_average(baselines[name]))
     d, lo, hi = bootstrap_difference(a, baselines[better])
