@@ -171,7 +171,7 @@ levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-7; each results file records the commit it came
+# docs/protocol.md and its amendments 1-9; each results file records the commit it came
 # from. About 4.5 hours on 2 cores when the six trained ablation priors are present; their
 # datasets and trainings, made first where a prior is absent, add about 4 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
@@ -301,8 +301,10 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(PY) -m bench.demo_fidelity --draws 8 --json $(call keep,docs/results/demo-fidelity-draws8.json)
 	$(call pool,fresh-mixed-6 fresh-mixed-7,fresh-mixed-67-pooled.json)
 	$(call paired,fresh-draws8 fresh-draws8-2,fresh-mixed-6 fresh-mixed-7,fresh-draws8-paired.json,--same-prior)
-	# Amendment 8: the bundled prior's DemoDiffusion re-planning every step beside 8 actions per re-plan.
-	for s in "151000 fresh-mixed-8 fresh-replan1" "161000 fresh-mixed-8-2 fresh-replan1-2"; do set -- $$s; \
+	# Amendments 8-9: the bundled prior's DemoDiffusion re-planning every step beside 8 actions per re-plan,
+	# on fresh sets 151000 and 161000 (amendment 8) and 171000 and 181000 (amendment 9, the replication).
+	for s in "151000 fresh-mixed-8 fresh-replan1" "161000 fresh-mixed-8-2 fresh-replan1-2" \
+		"171000 fresh-mixed-9 fresh-replan1-3" "181000 fresh-mixed-9-2 fresh-replan1-4"; do set -- $$s; \
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
@@ -311,10 +313,6 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2,fresh-mixed-8-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2,fresh-mixed-8 fresh-mixed-8-2,fresh-replan1-paired.json,--same-prior)
 	# Amendment 9: amendment 8 replicated on fresh sets 171000 and 181000, alone and pooled with amendment 8's.
-	for s in "171000 fresh-mixed-9 fresh-replan1-3" "181000 fresh-mixed-9-2 fresh-replan1-4"; do set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
-		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
-		|| exit 1; done
 	$(call paired,fresh-replan1-3 fresh-replan1-4,fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-9-paired.json,--same-prior)
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2 fresh-mixed-9 fresh-mixed-9-2,fresh-mixed-89-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2 fresh-replan1-3 fresh-replan1-4,fresh-mixed-8 fresh-mixed-8-2 \
