@@ -74,6 +74,13 @@ class PolicyConfig:
         text_dim: size of the prompt embedding fed to the network (projected from
             the text encoder's output).
         train_timesteps: DDPM training steps (cosine schedule).
+        low_noise_fraction: the share of each DDIM training batch whose timestep is
+            drawn from the lower half of the schedule (t < train_timesteps / 2, the
+            levels refinement denoises from at k < 0.5) instead of from all of it.
+            0 (the default, and every checkpoint written before the field) samples t
+            uniformly; f puts (1 + f) / 2 of the batch in the lower half, so that half
+            gets 1 + f times the uniform weight and the upper half 1 - f times. The
+            low-noise lever (README "Refinement fidelity"). Flow matching ignores it.
         inference_steps: S, DDIM or Euler steps of a full sample.
         batch_size, learning_rate, weight_decay, train_steps, warmup_steps: training.
         ema_decay: EMA of the weights used for sampling.
@@ -98,6 +105,7 @@ class PolicyConfig:
     step_embed_dim: int = 64
     text_dim: int = 64
     train_timesteps: int = 100
+    low_noise_fraction: float = 0.0
     inference_steps: int = 20
     batch_size: int = 128
     learning_rate: float = 5e-4
@@ -122,6 +130,8 @@ class PolicyConfig:
         if self.action_representation not in REPRESENTATIONS:
             raise ValidationError(f"action_representation: {self.action_representation!r}, "
                                   f"expected one of {', '.join(repr(r) for r in REPRESENTATIONS)}")
+        if not 0.0 <= float(self.low_noise_fraction) <= 1.0:
+            raise ValidationError(f"low_noise_fraction: {self.low_noise_fraction!r}, expected a number in [0, 1]")
         if not self.clip_sample > 0:
             raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":
@@ -169,6 +179,10 @@ CONFIGS: dict[str, PolicyConfig] = {
     # The demonstrator lever (docs/protocol.md, amendment 5): the default network, also
     # told whether a chunk is a robot expert's or a retargeted person's.
     "default-demonstrator": PolicyConfig(name="default-demonstrator", demonstrator_conditioning=True),
+    # The low-noise lever (README "Refinement fidelity"): the default network, trained with
+    # half of every batch's timesteps drawn from the lower half of the schedule, where
+    # refinement works at k < 0.5 (1.5x the uniform weight there, 0.5x above).
+    "default-lownoise": PolicyConfig(name="default-lownoise", low_noise_fraction=0.5),
 }
 
 

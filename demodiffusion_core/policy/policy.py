@@ -112,6 +112,18 @@ class DiffusionPolicy(nn.Module):
 
     # ---------------------------------------------------------------- training
 
+    def training_timesteps(self, batch: int, generator: torch.Generator) -> torch.Tensor:
+        """(B,) int64 DDPM timesteps of one training batch: uniform over the schedule,
+        except that a `config.low_noise_fraction` share of the batch (in expectation,
+        each item drawn independently) is uniform over its lower half."""
+        T = self.config.train_timesteps
+        t = torch.randint(0, T, (batch,), generator=generator)
+        f = float(self.config.low_noise_fraction)
+        if f > 0:
+            low = torch.randint(0, max(T // 2, 1), (batch,), generator=generator)
+            t = torch.where(torch.rand((batch,), generator=generator) < f, low, t)
+        return t
+
     def loss(self, obs_norm: torch.Tensor, text: torch.Tensor, actions_norm: torch.Tensor, generator: torch.Generator,
              demonstrator: torch.Tensor | None = None) -> torch.Tensor:
         """Mean squared error of the objective on a normalized batch (`demonstrator`:
@@ -120,7 +132,7 @@ class DiffusionPolicy(nn.Module):
         eps = torch.randn(actions_norm.shape, generator=generator)
         B = actions_norm.shape[0]
         if self.config.objective == "ddim":
-            t = torch.randint(0, self.config.train_timesteps, (B,), generator=generator)
+            t = self.training_timesteps(B, generator)
             abar = self.alphas_cumprod[t].float()[:, None, None]
             x_t = abar.sqrt() * actions_norm + (1 - abar).sqrt() * eps
             target = eps if self.config.prediction == "epsilon" else actions_norm
