@@ -17,6 +17,9 @@ row after "std" differs from "std" in one field, so each row measures one lever:
                the deviation is measured after those 8)
     std-wide   z-score with every U-Net level 1.5x as wide (`--config default-wide`:
                2.25x the parameters): the network-size lever
+    std-lownoise  z-score with half of each batch's training timesteps drawn from
+               the schedule's lower half (`--config default-lownoise`), where
+               refinement denoises at k < 0.5: the low-noise lever
 
 Training length is measured on the bundled prior's own run instead (its EMA weights
 every 1500 steps; README "Refinement fidelity"). About 7-15 minutes a variant on one
@@ -45,6 +48,7 @@ VARIANTS: dict[str, dict] = {
     "std-position": {"action_normalization": "std", "clip_sample": 5.0, "action_representation": "position"},
     "std-h16": {"action_normalization": "std", "clip_sample": 5.0, "horizon": 16},
     "std-wide": {"action_normalization": "std", "clip_sample": 5.0, "down_dims": (96, 192, 384)},
+    "std-lownoise": {"action_normalization": "std", "clip_sample": 5.0, "low_noise_fraction": 0.5},
 }
 DATASET_EPISODES = 480
 TRAIN_STEPS = 1500

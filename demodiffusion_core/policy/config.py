@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
+from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.action_space import REPRESENTATIONS
 
@@ -130,8 +131,7 @@ class PolicyConfig:
         if self.action_representation not in REPRESENTATIONS:
             raise ValidationError(f"action_representation: {self.action_representation!r}, "
                                   f"expected one of {', '.join(repr(r) for r in REPRESENTATIONS)}")
-        if not 0.0 <= float(self.low_noise_fraction) <= 1.0:
-            raise ValidationError(f"low_noise_fraction: {self.low_noise_fraction!r}, expected a number in [0, 1]")
+        check_unit_interval("low_noise_fraction", self.low_noise_fraction)
         if not self.clip_sample > 0:
             raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":

@@ -36,6 +36,7 @@ from demodiffusion_core.policy.schedules import (
     ddim_timesteps,
     flow_times,
     steps_for_noise_level,
+    training_timesteps,
 )
 from demodiffusion_core.policy.text import EMBED_DIM, PromptEncoder
 from demodiffusion_core.policy.unet import ConditionalUnet1D
@@ -112,18 +113,6 @@ class DiffusionPolicy(nn.Module):
 
     # ---------------------------------------------------------------- training
 
-    def training_timesteps(self, batch: int, generator: torch.Generator) -> torch.Tensor:
-        """(B,) int64 DDPM timesteps of one training batch: uniform over the schedule,
-        except that a `config.low_noise_fraction` share of the batch (in expectation,
-        each item drawn independently) is uniform over its lower half."""
-        T = self.config.train_timesteps
-        t = torch.randint(0, T, (batch,), generator=generator)
-        f = float(self.config.low_noise_fraction)
-        if f > 0:
-            low = torch.randint(0, max(T // 2, 1), (batch,), generator=generator)
-            t = torch.where(torch.rand((batch,), generator=generator) < f, low, t)
-        return t
-
     def loss(self, obs_norm: torch.Tensor, text: torch.Tensor, actions_norm: torch.Tensor, generator: torch.Generator,
              demonstrator: torch.Tensor | None = None) -> torch.Tensor:
         """Mean squared error of the objective on a normalized batch (`demonstrator`:
@@ -132,7 +121,7 @@ class DiffusionPolicy(nn.Module):
         eps = torch.randn(actions_norm.shape, generator=generator)
         B = actions_norm.shape[0]
         if self.config.objective == "ddim":
-            t = self.training_timesteps(B, generator)
+            t = training_timesteps(self.config.train_timesteps, B, self.config.low_noise_fraction, generator)
             abar = self.alphas_cumprod[t].float()[:, None, None]
             x_t = abar.sqrt() * actions_norm + (1 - abar).sqrt() * eps
             target = eps if self.config.prediction == "epsilon" else actions_norm

@@ -27,6 +27,21 @@ def cosine_alphas_cumprod(train_timesteps: int, max_beta: float = 0.999) -> torc
     return torch.cumprod(1.0 - torch.tensor(betas, dtype=torch.float64), dim=0)
 
 
+def training_timesteps(train_timesteps: int, batch: int, low_noise_fraction: float,
+                       generator: torch.Generator) -> torch.Tensor:
+    """(batch,) int64 DDPM timesteps of one training batch.
+
+    Uniform over [0, train_timesteps), except that each item, with probability
+    `low_noise_fraction`, is drawn uniformly from the lower half [0, train_timesteps // 2)
+    instead. With 0 the draws are exactly `torch.randint(0, T, (batch,), generator)`.
+    """
+    t = torch.randint(0, train_timesteps, (batch,), generator=generator)
+    if low_noise_fraction > 0:
+        low = torch.randint(0, max(train_timesteps // 2, 1), (batch,), generator=generator)
+        t = torch.where(torch.rand((batch,), generator=generator) < low_noise_fraction, low, t)
+    return t
+
+
 def ddim_timesteps(train_timesteps: int, steps: int) -> np.ndarray:
     """(S,) descending training timesteps visited by a full DDIM sample."""
     ratio = train_timesteps // steps

@@ -16,7 +16,8 @@ def test_every_variant_is_a_valid_config() -> None:
     assert get_config("default").with_(**VARIANTS["std-position"]).action_representation == "position"
     assert get_config("default").with_(**VARIANTS["std-h16"]).horizon == 16
     # each new row differs from "std" in exactly one field
-    for name in ("std-position", "std-h16", "std-x0", "std-wide"):
+    assert get_config("default").with_(**VARIANTS["std-lownoise"]).low_noise_fraction == 0.5
+    for name in ("std-position", "std-h16", "std-x0", "std-wide", "std-lownoise"):
         assert len(set(VARIANTS[name].items()) - set(VARIANTS["std"].items())) == 1, name
 
 
