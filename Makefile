@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -170,16 +170,37 @@ levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_WIDE) --json
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
+# The low-noise lever (docs/protocol.md, amendment 10; about 45 minutes on 2 cores): the
+# bundled recipe, and the experts-only one, with half of each batch's training timesteps
+# drawn from the schedule's lower half (`--config default-lownoise`), measured by bench
+# fidelity against the bundled and the experts-only priors. make results evaluates the first.
+PRIOR_LOWNOISE := recordings/policy-lownoise.ckpt
+$(PRIOR_LOWNOISE): | $(STAMP)
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
+		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+	$(VENV)/bin/demodiffusion train --config default-lownoise --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume
+PRIOR_LOWNOISE_EXPERT := recordings/policy-lownoise-expert.ckpt
+$(PRIOR_LOWNOISE_EXPERT): | $(STAMP)
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	$(VENV)/bin/demodiffusion train --config default-lownoise --data $(DATASET) --out $@ --threads 1 --resume
+
+levers-lownoise: install $(PRIOR_LOWNOISE) $(PRIOR_LOWNOISE_EXPERT)
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_LOWNOISE) --json \
+		$(call keep,docs/results/fidelity-lownoise.json)
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_LOWNOISE_EXPERT) --json \
+		$(call keep,docs/results/fidelity-lownoise-expert.json)
+
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-9; each results file records the commit it came
-# from. About 4.5 hours on 2 cores when the six trained ablation priors are present; their
-# datasets and trainings, made first where a prior is absent, add about 4 hours.
+# docs/protocol.md and its amendments 1-10; each results file records the commit it came
+# from. About 5 hours on 2 cores when the seven trained ablation priors are present; their
+# datasets and trainings, made first where a prior is absent, add about 4.5 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
 results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE)
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -317,6 +338,16 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2 fresh-mixed-9 fresh-mixed-9-2,fresh-mixed-89-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2 fresh-replan1-3 fresh-replan1-4,fresh-mixed-8 fresh-mixed-8-2 \
 		fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-89-paired.json,--same-prior)
+	# Amendment 10: the low-noise generalist beside the bundled prior on fresh sets 191000 and 201000.
+	for s in "191000 fresh-mixed-10 fresh-lownoise" "201000 fresh-mixed-10-2 fresh-lownoise-2"; do set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --checkpoint $(PRIOR_LOWNOISE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$3 || exit 1; done
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_LOWNOISE) --json $(call keep,docs/results/fidelity-lownoise.json)
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_LOWNOISE) --json $(call keep,docs/results/demo-fidelity-lownoise.json)
+	$(call pool,fresh-mixed-10 fresh-mixed-10-2,fresh-mixed-10-pooled.json)
+	$(call pool,fresh-lownoise fresh-lownoise-2,fresh-lownoise-pooled.json)
+	$(call paired,fresh-lownoise fresh-lownoise-2,fresh-mixed-10 fresh-mixed-10-2,fresh-lownoise-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
