@@ -173,7 +173,8 @@ levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 # The low-noise lever (docs/protocol.md, amendment 10; about 45 minutes on 2 cores): the
 # bundled recipe, and the experts-only one, with half of each batch's training timesteps
 # drawn from the schedule's lower half (`--config default-lownoise`), measured by bench
-# fidelity against the bundled and the experts-only priors. make results evaluates the first.
+# fidelity against the bundled and the experts-only priors (the experts' one also on its own
+# tasks in unseen scenes, as levers-generalist). make results evaluates the first.
 PRIOR_LOWNOISE := recordings/policy-lownoise.ckpt
 $(PRIOR_LOWNOISE): | $(STAMP)
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
@@ -190,6 +191,11 @@ levers-lownoise: install $(PRIOR_LOWNOISE) $(PRIOR_LOWNOISE_EXPERT)
 		$(call keep,docs/results/fidelity-lownoise.json)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_LOWNOISE_EXPERT) --json \
 		$(call keep,docs/results/fidelity-lownoise-expert.json)
+	test -f recordings/sim-dataset-family-heldout/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 112 \
+		--seed 900000 --noise-fraction 0 --spread 1 --max-distractors 2 --start-spread 0 \
+		--out recordings/sim-dataset-family-heldout
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --data recordings/sim-dataset-family-heldout \
+		--checkpoint $(PRIOR_LOWNOISE_EXPERT) --json $(call keep,docs/results/fidelity-lownoise-expert-own.json)
 
 # Every table and figure of the README's Results from the current code, under
 # docs/protocol.md and its amendments 1-10; each results file records the commit it came
