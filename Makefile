@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow results clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -197,16 +197,29 @@ levers-lownoise: install $(PRIOR_LOWNOISE) $(PRIOR_LOWNOISE_EXPERT)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --data recordings/sim-dataset-family-heldout \
 		--checkpoint $(PRIOR_LOWNOISE_EXPERT) --json $(call keep,docs/results/fidelity-lownoise-expert-own.json)
 
+# The objective lever (docs/protocol.md, amendment 11; about 25 minutes on one core): the
+# bundled recipe trained by flow matching, Pi-0's objective (`--config default-flow`).
+PRIOR_FLOW := recordings/policy-flow.ckpt
+$(PRIOR_FLOW): | $(STAMP)
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
+		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+	$(VENV)/bin/demodiffusion train --config default-flow --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume
+
+levers-flow: install $(PRIOR_FLOW)
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_FLOW) --json \
+		$(call keep,docs/results/fidelity-flow.json)
+
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-10; each results file records the commit it came
-# from. About 5 hours on 2 cores when the seven trained ablation priors are present; their
-# datasets and trainings, made first where a prior is absent, add about 4.5 hours.
+# docs/protocol.md and its amendments 1-11; each results file records the commit it came
+# from. About 5.5 hours on 2 cores when the eight trained ablation priors are present; their
+# datasets and trainings, made first where a prior is absent, add about 5 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
 results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE)
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -354,6 +367,16 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(call pool,fresh-mixed-10 fresh-mixed-10-2,fresh-mixed-10-pooled.json)
 	$(call pool,fresh-lownoise fresh-lownoise-2,fresh-lownoise-pooled.json)
 	$(call paired,fresh-lownoise fresh-lownoise-2,fresh-mixed-10 fresh-mixed-10-2,fresh-lownoise-paired.json)
+	# Amendment 11: the flow-matching generalist beside the bundled prior on fresh sets 211000 and 221000.
+	for s in "211000 fresh-mixed-11 fresh-flow" "221000 fresh-mixed-11-2 fresh-flow-2"; do set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --checkpoint $(PRIOR_FLOW) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$3 || exit 1; done
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_FLOW) --json $(call keep,docs/results/fidelity-flow.json)
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_FLOW) --json $(call keep,docs/results/demo-fidelity-flow.json)
+	$(call pool,fresh-mixed-11 fresh-mixed-11-2,fresh-mixed-11-pooled.json)
+	$(call pool,fresh-flow fresh-flow-2,fresh-flow-pooled.json)
+	$(call paired,fresh-flow fresh-flow-2,fresh-mixed-11 fresh-mixed-11-2,fresh-flow-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
