@@ -196,6 +196,8 @@ levers-lownoise: install $(PRIOR_LOWNOISE) $(PRIOR_LOWNOISE_EXPERT)
 		--out recordings/sim-dataset-family-heldout
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --data recordings/sim-dataset-family-heldout \
 		--checkpoint $(PRIOR_LOWNOISE_EXPERT) --json $(call keep,docs/results/fidelity-lownoise-expert-own.json)
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-lownoise --json \
+		$(call keep,docs/results/fidelity-levers-lownoise.json)
 
 # The objective lever (docs/protocol.md, amendment 11; about 25 minutes on one core): the
 # bundled recipe trained by flow matching, Pi-0's objective (`--config default-flow`).
