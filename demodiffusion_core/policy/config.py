@@ -81,7 +81,7 @@ class PolicyConfig:
             0 (the default, and every checkpoint written before the field) samples t
             uniformly; f puts (1 + f) / 2 of the batch in the lower half, so that half
             gets 1 + f times the uniform weight and the upper half 1 - f times. The
-            low-noise lever (README "Refinement fidelity"). Flow matching ignores it.
+            low-noise lever (README "Refinement fidelity"). DDIM only (refused with flow).
         inference_steps: S, DDIM or Euler steps of a full sample.
         batch_size, learning_rate, weight_decay, train_steps, warmup_steps: training.
         ema_decay: EMA of the weights used for sampling.
@@ -132,6 +132,9 @@ class PolicyConfig:
             raise ValidationError(f"action_representation: {self.action_representation!r}, "
                                   f"expected one of {', '.join(repr(r) for r in REPRESENTATIONS)}")
         check_unit_interval("low_noise_fraction", self.low_noise_fraction)
+        if self.low_noise_fraction and self.objective != "ddim":
+            raise ValidationError(f"low_noise_fraction: {self.low_noise_fraction!r} applies to DDIM training only "
+                                  f"(objective {self.objective!r} samples its times uniformly); expected 0")
         if not self.clip_sample > 0:
             raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":

@@ -48,6 +48,8 @@ def test_config_checks_and_round_trips_the_fraction() -> None:
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValidationError, match="low_noise_fraction"):
             PolicyConfig(low_noise_fraction=bad)
+    with pytest.raises(ValidationError, match="DDIM training only"):
+        get_config("default-flow").with_(low_noise_fraction=0.5)
     config = get_config("default-lownoise")
     assert config.low_noise_fraction == 0.5
     assert PolicyConfig.from_dict(config.to_dict()) == config
