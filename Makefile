@@ -82,6 +82,15 @@ policy: install
 	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) $(PERSON_DATASET) \
 		--out demodiffusion_core/data/policy-default.ckpt --threads 1 --loss-plot docs/policy-loss.png --resume
 
+# `$(call train_mixed,CONFIG)`: the bundled recipe's two datasets (made first where absent)
+# trained with --config CONFIG into the target's file, resumably, on one thread.
+define train_mixed
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
+		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+	$(VENV)/bin/demodiffusion train --config $(1) --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume
+endef
+
 # The demonstrator lever (docs/protocol.md, amendment 5; not bundled): the bundled recipe on
 # the same two datasets, also told who made each chunk (the experts' or the person's).
 # Like every trained prior below, a file target: made (resumably) when absent, reused when
@@ -89,11 +98,7 @@ policy: install
 PRIOR_DEMONSTRATOR := recordings/policy-demonstrator.ckpt
 policy-demonstrator: $(PRIOR_DEMONSTRATOR)
 $(PRIOR_DEMONSTRATOR): | $(STAMP)
-	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
-	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
-		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
-	$(VENV)/bin/demodiffusion train --config default-demonstrator --data $(DATASET) $(PERSON_DATASET) \
-		--out $@ --threads 1 --resume
+	$(call train_mixed,default-demonstrator)
 
 # The previous bundled prior (the experts' family data alone, amendment 1's recipe: the
 # train command above with --data $(DATASET) only), kept as a comparison row; taken from git.
@@ -177,10 +182,7 @@ levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 # tasks in unseen scenes, as levers-generalist). make results evaluates the first.
 PRIOR_LOWNOISE := recordings/policy-lownoise.ckpt
 $(PRIOR_LOWNOISE): | $(STAMP)
-	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
-	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
-		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
-	$(VENV)/bin/demodiffusion train --config default-lownoise --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume
+	$(call train_mixed,default-lownoise)
 PRIOR_LOWNOISE_EXPERT := recordings/policy-lownoise-expert.ckpt
 $(PRIOR_LOWNOISE_EXPERT): | $(STAMP)
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
@@ -203,10 +205,7 @@ levers-lownoise: install $(PRIOR_LOWNOISE) $(PRIOR_LOWNOISE_EXPERT)
 # bundled recipe trained by flow matching, Pi-0's objective (`--config default-flow`).
 PRIOR_FLOW := recordings/policy-flow.ckpt
 $(PRIOR_FLOW): | $(STAMP)
-	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
-	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
-		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
-	$(VENV)/bin/demodiffusion train --config default-flow --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume
+	$(call train_mixed,default-flow)
 
 levers-flow: install $(PRIOR_FLOW)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_FLOW) --json \
@@ -359,26 +358,23 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2 fresh-mixed-9 fresh-mixed-9-2,fresh-mixed-89-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2 fresh-replan1-3 fresh-replan1-4,fresh-mixed-8 fresh-mixed-8-2 \
 		fresh-mixed-9 fresh-mixed-9-2,fresh-replan1-89-paired.json,--same-prior)
-	# Amendment 10: the low-noise generalist beside the bundled prior on fresh sets 191000 and 201000.
-	for s in "191000 fresh-mixed-10 fresh-lownoise" "201000 fresh-mixed-10-2 fresh-lownoise-2"; do set -- $$s; \
+	# Amendments 10-11: two generalists beside the bundled prior, the low-noise one on fresh sets 191000 and
+	# 201000 (amendment 10) and the flow-matching one on 211000 and 221000 (amendment 11); then per prior
+	# (NAME, checkpoint, bundled runs): bench fidelity, demo fidelity, both pools and the paired comparison.
+	for s in "191000 fresh-mixed-10 fresh-lownoise $(PRIOR_LOWNOISE)" "201000 fresh-mixed-10-2 fresh-lownoise-2 $(PRIOR_LOWNOISE)" \
+		"211000 fresh-mixed-11 fresh-flow $(PRIOR_FLOW)" "221000 fresh-mixed-11-2 fresh-flow-2 $(PRIOR_FLOW)"; do set -- $$s; \
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
-		$(EVAL) --checkpoint $(PRIOR_LOWNOISE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $$4 --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
 		--out docs/results/$$3 || exit 1; done
-	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_LOWNOISE) --json $(call keep,docs/results/fidelity-lownoise.json)
-	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_LOWNOISE) --json $(call keep,docs/results/demo-fidelity-lownoise.json)
-	$(call pool,fresh-mixed-10 fresh-mixed-10-2,fresh-mixed-10-pooled.json)
-	$(call pool,fresh-lownoise fresh-lownoise-2,fresh-lownoise-pooled.json)
-	$(call paired,fresh-lownoise fresh-lownoise-2,fresh-mixed-10 fresh-mixed-10-2,fresh-lownoise-paired.json)
-	# Amendment 11: the flow-matching generalist beside the bundled prior on fresh sets 211000 and 221000.
-	for s in "211000 fresh-mixed-11 fresh-flow" "221000 fresh-mixed-11-2 fresh-flow-2"; do set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
-		$(EVAL) --checkpoint $(PRIOR_FLOW) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
-		--out docs/results/$$3 || exit 1; done
-	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_FLOW) --json $(call keep,docs/results/fidelity-flow.json)
-	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_FLOW) --json $(call keep,docs/results/demo-fidelity-flow.json)
-	$(call pool,fresh-mixed-11 fresh-mixed-11-2,fresh-mixed-11-pooled.json)
-	$(call pool,fresh-flow fresh-flow-2,fresh-flow-pooled.json)
-	$(call paired,fresh-flow fresh-flow-2,fresh-mixed-11 fresh-mixed-11-2,fresh-flow-paired.json)
+	for s in "lownoise $(PRIOR_LOWNOISE) fresh-mixed-10" "flow $(PRIOR_FLOW) fresh-mixed-11"; do set -- $$s; R=docs/results; \
+		$(VENV)/bin/demodiffusion bench fidelity --checkpoint $$2 --json > $$R/fidelity-$$1.json.tmp || exit 1; \
+		$(PY) -m bench.demo_fidelity --checkpoint $$2 --json > $$R/demo-fidelity-$$1.json.tmp || exit 1; \
+		$(PY) -m bench.compare_results --pool $$R/$$3 $$R/$$3-2 > $$R/$$3-pooled.json.tmp || exit 1; \
+		$(PY) -m bench.compare_results --pool $$R/fresh-$$1 $$R/fresh-$$1-2 > $$R/fresh-$$1-pooled.json.tmp || exit 1; \
+		$(PY) -m bench.compare_results --pool $$R/fresh-$$1 $$R/fresh-$$1-2 --against $$R/$$3 $$R/$$3-2 \
+		> $$R/fresh-$$1-paired.json.tmp || exit 1; \
+		for f in fidelity-$$1 demo-fidelity-$$1 $$3-pooled fresh-$$1-pooled fresh-$$1-paired; do \
+		mv $$R/$$f.json.tmp $$R/$$f.json; done; done
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
