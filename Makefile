@@ -175,7 +175,7 @@ levers-wide: install $(PRIOR_EXPERT) $(PRIOR_WIDE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_WIDE) --json
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench levers --variants std,std-wide --json
 
-# The low-noise lever (docs/protocol.md, amendment 10; about 45 minutes on 2 cores): the
+# The low-noise lever (docs/protocol.md, amendment 10; about an hour on one core): the
 # bundled recipe, and the experts-only one, with half of each batch's training timesteps
 # drawn from the schedule's lower half (`--config default-lownoise`), measured by bench
 # fidelity against the bundled and the experts-only priors (the experts' one also on its own
