@@ -375,6 +375,10 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		> $$R/fresh-$$1-paired.json.tmp || exit 1; \
 		for f in fidelity-$$1 demo-fidelity-$$1 $$3-pooled fresh-$$1-pooled fresh-$$1-paired; do \
 		mv $$R/$$f.json.tmp $$R/$$f.json; done; done
+	# The iron_right diagnostic at the paper's 8 actions per re-plan, the bundled prior and the flow one.
+	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
+	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
+		$(call keep,docs/results/grasp-offsets-iron_right-flow.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
