@@ -50,6 +50,7 @@ import csv
 import json
 from pathlib import Path
 
+from demodiffusion_core.evaluation.rule import paper_rule_k
 from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference
 from demodiffusion_core.version import code_version
 
@@ -70,12 +71,17 @@ def pooled(runs: list[Path], method: str, k: float | None = None) -> dict[str, l
     return {t: [o for part in parts for o in part[t]] for t in parts[0]}
 
 
+def rule_from_policy(policy: dict[str, list[bool]]) -> dict[str, float]:
+    """task -> the paper's k, read on the base policy's pooled outcomes."""
+    return {t: paper_rule_k(any(v)) for t, v in policy.items()}
+
+
 def pooled_rule(runs: list[Path], rule_k: dict[str, float] | None = None) -> tuple[dict[str, float], dict[str, list[bool]]]:
     """The paper's k per task read on the pooled base policy (or `rule_k`, when given: a
     rule read on another run set of the same prior), and DemoDiffusion's pooled outcomes at
     that k."""
     if rule_k is None:
-        rule_k = {t: 0.2 if not any(v) else 0.4 for t, v in pooled(runs, "policy", 1.0).items()}
+        rule_k = rule_from_policy(pooled(runs, "policy", 1.0))
     by_k = {k: pooled(runs, "demodiffusion", k) for k in set(rule_k.values())}
     return rule_k, {t: by_k[k][t] for t, k in rule_k.items()}
 
@@ -152,13 +158,10 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
         if not same_prior and not ok:
             raise ValueError(f"the {side} side's runs have no base-policy (k = 1) rows, which the paper's rule reads; "
                              "pass --same-prior if both sides are one prior")
-    if same_prior:
-        k_a, a = pooled_rule(runs_a if has_policy["first"] else runs_b)
-        if not has_policy["first"]:
-            k_a, a = pooled_rule(runs_a, k_a)
-        k_b, b = pooled_rule(runs_b, k_a)
-    else:
-        (k_a, a), (k_b, b) = pooled_rule(runs_a), pooled_rule(runs_b)
+    policy = policies["first"] or policies["second"]
+    # one prior: one rule, read on whichever side has the base policy; two priors: each its own
+    sources = (policy, policy) if same_prior else (policies["first"], policies["second"])
+    (k_a, a), (k_b, b) = (pooled_rule(runs, rule_from_policy(o)) for runs, o in zip((runs_a, runs_b), sources))
     result = {"a": [str(r) for r in runs_a], "b": [str(r) for r in runs_b], "episodes_per_task": len(next(iter(a.values()))),
               "a_rule_k": k_a, "b_rule_k": k_b, "kinematic_matches": kinematic_a == kinematic_b,
               "same_prior": same_prior, "a_open_loop": executors["a"], "b_open_loop": executors["b"]}
@@ -169,7 +172,6 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     for name, x, ref in references:
         d, lo, hi = bootstrap_difference(x, ref)
         result[name] = {"difference": d, "ci95": [lo, hi]}
-    policy = policies["first"] or policies["second"]
     baselines = {n: o for n, o in (("b_kinematic", kinematic_b), ("a_kinematic", kinematic_a), ("policy", policy)) if o}
     better = max(baselines, key=lambda name: task_average(baselines[name]))
     d, lo, hi = bootstrap_difference(a, baselines[better])

@@ -26,6 +26,7 @@ import numpy as np
 from demodiffusion_core.checks import check_count
 from demodiffusion_core.demo import RobotDemo, retarget_to_robot
 from demodiffusion_core.errors import ValidationError
+from demodiffusion_core.evaluation.rule import paper_rule_k
 from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference, wilson_interval
 from demodiffusion_core.rollout import ExecutorConfig, execute
 from demodiffusion_core.types import RetargetParams
@@ -208,7 +209,7 @@ class EvalReport:
         out = []
         for task in self.config.tasks:
             policy = self.rate(task, "policy", 1.0)
-            rule_k = 0.2 if policy == 0 else 0.4
+            rule_k = paper_rule_k(policy != 0)
             by_k = {k: self.rate(task, "demodiffusion", k) for k in levels}
             best_k = max(by_k, key=lambda k: by_k[k]) if by_k else None
             out.append({"task": task, "policy_success": policy, "rule_k": rule_k, "rule_success": by_k.get(rule_k),
