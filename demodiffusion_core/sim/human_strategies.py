@@ -32,6 +32,9 @@ Hand points (where on the hand the contact is, `HAND_POINTS`):
         `PALM_DEPTH_M` palmar of the bones.
     pinch: midway between the thumb tip (4) and the index tip (8): the object held
         between the two pads.
+    thumb_fingers: midway between the thumb tip (4) and the mean of the four finger
+        tips (8, 12, 16, 20), the paper's B and C: an object held between the thumb and
+        the four fingers' pads (a prismatic four-finger grasp).
     power: where an object held in a whole-hand grasp touches the palm: on the palm's
         skin under the index-ring MCPs; the object lies across the palm there and the
         fingers close until they touch it (`power_closure`).
@@ -91,6 +94,9 @@ HOOK = FingerFlexion(mcp_open=0.15, mcp_closed=0.35, pip_open=0.3, pip_closed=1.
 POWER = FingerFlexion()
 #: A precision pinch: the default closing brings the thumb tip to the index tip.
 PINCH = FingerFlexion()
+#: A prismatic four-finger grasp (the thumb against the four fingers' pads, as a thin
+#: elongated object is held): the same default closing, read on all four finger tips.
+PRISMATIC = FingerFlexion()
 RELAXED = FingerFlexion()
 
 
@@ -125,6 +131,10 @@ def _palm(kp: np.ndarray) -> np.ndarray:
 
 def _pinch(kp: np.ndarray) -> np.ndarray:
     return 0.5 * (kp[4] + kp[8])
+
+
+def _thumb_fingers(kp: np.ndarray) -> np.ndarray:
+    return 0.5 * (kp[4] + kp[[8, 12, 16, 20]].mean(axis=0))
 
 
 def _power(kp: np.ndarray) -> np.ndarray:
@@ -171,6 +181,7 @@ def _hook(kp: np.ndarray) -> np.ndarray:
 #: Hand point name -> function of (21, 3) palm-frame keypoints -> (3,) palm-frame point.
 HAND_POINTS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "finger_pads": _finger_pads, "palm": _palm, "pinch": _pinch, "power": _power, "hook": _hook,
+    "thumb_fingers": _thumb_fingers,
 }
 
 
@@ -312,10 +323,14 @@ def rest_keyframe() -> HandKeyframe:
     return HandKeyframe(pose, 0.3, 0.5)
 
 
-def pinch_closure(shape: HandShape, flexion: FingerFlexion, width_m: float) -> float:
-    """The closure at which the thumb and index pads are `width_m` apart (their tip
-    keypoints `width_m + 2 PAD_DEPTH_M`): the posture follows from the object."""
-    gap = lambda c: float(np.linalg.norm(np.subtract(*palm_frame_keypoints(c, shape, flexion)[[4, 8]])))  # noqa: E731
+def pinch_closure(shape: HandShape, flexion: FingerFlexion, width_m: float, tips: tuple[int, ...] = (8,)) -> float:
+    """The closure at which the thumb pad and the pads of the finger tips `tips` (their
+    mean; default the index alone) are `width_m` apart (the tip keypoints `width_m + 2
+    PAD_DEPTH_M`): the posture follows from the object."""
+    def gap(c: float) -> float:
+        kp = palm_frame_keypoints(c, shape, flexion)
+        return float(np.linalg.norm(kp[list(tips)].mean(axis=0) - kp[4]))
+
     want = width_m + 2 * PAD_DEPTH_M
     grid = np.linspace(0.0, 1.0, 41)
     values = np.array([gap(c) for c in grid]) - want
@@ -530,23 +545,36 @@ class PickPlaceHuman(HumanStrategy):
 
     hand_point = "pinch"
     flexion = PINCH
+    #: The finger tips the thumb closes against (their mean): the index for a pinch.
+    finger_tips: ClassVar[tuple[int, ...]] = (8,)
     lift_m: ClassVar[float] = 0.12
     release_gap_m: ClassVar[float] = 0.005
 
     def pinch(self, b: HandPlanBuilder, grasp: np.ndarray, closing: np.ndarray, approach: np.ndarray, width: float,
               carry: np.ndarray, place_drop: float = 0.0, lift: float | None = None,
-              hold_s: float | None = None) -> None:
+              hold_s: float | None = None, row: np.ndarray | None = None) -> None:
         """Pinch at `grasp` across `closing` (thumb -> index), the wrist back along
         `approach`; lift by `lift` (default `lift_m`; 0 slides the object on the table),
         move by `carry` (xy), lower by `place_drop` relative to where it was lifted from,
         release, retreat. With `hold_s`, the hand instead keeps the object lifted (and
-        carried) for that many seconds and the plan ends there (a pick)."""
+        carried) for that many seconds and the plan ends there (a pick). With `row` (a
+        grasp on several fingers, of an object the thumb may hold from either side), the
+        finger tips' row (index tip -> little tip) is turned along `row` instead, and the
+        approach follows from the hand: of the two senses of `closing` and of `row`, the
+        pair that puts the wrist nearest `approach`."""
         lift_m = self.lift_m if lift is None else lift
-        c = pinch_closure(b.shape, b.flexion, width)
+        tips = self.finger_tips
+        c = pinch_closure(b.shape, b.flexion, width, tips)
         kp = palm_frame_keypoints(c, b.shape, b.flexion)
-        R = align(kp[8] - kp[4], closing, HAND_POINTS["pinch"](kp) - kp[0], approach)
+        gap, reach = kp[list(tips)].mean(axis=0) - kp[4], HAND_POINTS[self.hand_point](kp) - kp[0]
+        if row is None:
+            R = align(gap, closing, reach, approach)
+        else:
+            senses = [(a, b) for a in (1.0, -1.0) for b in (1.0, -1.0)]
+            R = max((align(gap, a * np.asarray(closing, float), kp[20] - kp[8], b * np.asarray(row, float))
+                     for a, b in senses), key=lambda rot: float((rot @ reach) @ approach))
         up = np.array([0.0, 0.0, 1.0])
-        open_c = pinch_closure(b.shape, b.flexion, width + 0.04)  # pre-shaped 4 cm wider than the object
+        open_c = pinch_closure(b.shape, b.flexion, width + 0.04, tips)  # pre-shaped 4 cm wider than the object
         b.place(R, grasp + 0.10 * up, open_c, 0.5, contact=False)
         b.place(R, grasp, open_c, APPROACH_S)
         b.hold(c, FINGER_MOTION_S)
@@ -591,12 +619,25 @@ class BowlOnStoveHuman(PickPlaceHuman):
 
 
 class BananaOnPlateHuman(PickPlaceHuman):
-    """A thumb-index pinch across the banana's middle, carried to the plate."""
+    """A prismatic grasp across the banana's middle (the thumb on one side, the four
+    fingers' pads on the other), carried to the plate.
+
+    Not a thumb-index tip pinch: with a pinch's thumb-index gap at the banana's width,
+    the paper's all-fingers |B - C| of this hand model is 72 mm, above the 64 mm that
+    closes the Panda gripper, and a real tip pinch, its other fingers tucked into the
+    palm, is further still (docs/human-model.md). The paper's kinematic retargeting
+    closed the gripper on its people's banana grasps (70 % success, Table I), so they
+    held it with the fingers against the thumb: the grasp taxonomy's prismatic
+    four-finger grasp, used for thin elongated objects."""
 
     task_name = "banana_on_plate"
-    description = ("thumb-index pinch across the banana's middle from above, the wrist behind it (toward the "
-                   "person) at 30 deg from vertical; lift 12 cm, carry over the plate's centre, set it down "
-                   "and let go, then lift the hand")
+    hand_point = "thumb_fingers"
+    flexion = PRISMATIC
+    finger_tips = (8, 12, 16, 20)
+    description = ("prismatic grasp across the banana's middle from above: the thumb on one side, the four "
+                   "fingers' pads on the other, the wrist behind it (toward the person) at 30 deg from "
+                   "vertical; lift 12 cm, carry over the plate's centre, set it down and let go, then lift "
+                   "the hand")
     tilt_rad: ClassVar[float] = float(np.radians(30.0))
 
     def build(self, task: Task, env: TaskEnv, b: HandPlanBuilder) -> None:
@@ -609,7 +650,7 @@ class BananaOnPlateHuman(PickPlaceHuman):
         carry = np.zeros(3)
         carry[:2] = plate[:2] - pose[:2, 3]
         drop = plate[2] - pose[2, 3] + self.release_gap_m
-        self.pinch(b, centre, closing, approach, 2 * r, carry, drop)
+        self.pinch(b, centre, closing, approach, 2 * r, carry, drop, row=pose[:3, 0])
 
 
 class IronRightHuman(PickPlaceHuman):

@@ -24,7 +24,7 @@ from demodiffusion_core.sim.human import (
 )
 from demodiffusion_core.sim.human_noise import tracking_statistics
 from demodiffusion_core.sim.human_report import compare_to_expert, nearest_distances
-from demodiffusion_core.sim.human_strategies import STRATEGIES, hand_point, strategy_for
+from demodiffusion_core.sim.human_strategies import PINCH, STRATEGIES, hand_point, pinch_closure, strategy_for
 from demodiffusion_core.sim.task import TaskEnv
 from demodiffusion_core.sim.tasks import make_task
 from demodiffusion_core.types import PANDA_TOOL_OFFSET, RetargetParams
@@ -345,6 +345,32 @@ def test_retargeting_the_person_uses_its_keypoints_only(demos):
     demo = demos["drag_basket"]
     out, _ = retarget(demo.hand, RetargetParams(smoothing="none", outlier_threshold=0.0, tool_offset=PANDA_TOOL_OFFSET))
     np.testing.assert_allclose(out.tcp_poses[:, :3, 3], demo.tcp_poses[:, :3, 3], atol=1e-9)
+
+
+def test_the_banana_grasp_closes_the_gripper_the_way_the_papers_people_did(demos):
+    """The paper's all-fingers rule closed the gripper on its people's banana grasps
+    (Table I: kinematic retargeting 70 %). A thumb-index tip pinch of this hand at the
+    banana's width cannot close it (|B - C| above 80 % of the 8 cm opening); the
+    prismatic grasp closes it from the first contact to the release and not before."""
+    task = make_task("banana_on_plate")
+    width = 2 * task.banana.radius
+    shape = HandShape()
+    pinch = palm_frame_keypoints(pinch_closure(shape, PINCH, width), shape, PINCH)
+    assert np.linalg.norm(pinch[4] - pinch[[8, 12, 16, 20]].mean(axis=0)) > 0.8 * 0.08
+    demo = demos["banana_on_plate"]
+    assert demo.hand_point == "thumb_fingers"
+    out, _ = retarget(demo.hand, RetargetParams(smoothing="none", outlier_threshold=0.0, tool_offset=PANDA_TOOL_OFFSET))
+    # Contacts: reached pre-shaped, closed, lifted, carried, set down, opened.
+    reached, closed, set_down, opened = (int(demo.contact_frames[i]) for i in (0, 1, -2, -1))
+    assert out.closed[closed:set_down + 1].all()
+    assert not out.closed[:reached + 1].any()
+    assert not out.closed[opened:].any()
+    grasp = reached
+    # The palm faces the table and the wrist stays on the person's side (-x) of the grasp.
+    kp = demo.clean_keypoints[grasp]
+    palmar = np.cross(kp[9] - kp[0], kp[17] - kp[5])
+    assert palmar[2] / np.linalg.norm(palmar) < -0.7
+    assert kp[0, 0] < hand_point("thumb_fingers", kp)[0]
 
 
 def test_a_pinch_degenerate_for_retargeting_still_gives_a_demo():
