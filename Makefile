@@ -212,13 +212,18 @@ levers-flow: install $(PRIOR_FLOW)
 		$(call keep,docs/results/fidelity-flow.json)
 
 # Every table and figure of the README's Results from the current code, under
-# docs/protocol.md and its amendments 1-11; each results file records the commit it came
-# from. About 5.5 hours on 2 cores when the eight trained ablation priors are present; their
+# docs/protocol.md and its amendments 1-12; each results file records the commit it came
+# from. Amendment 12 changed the human's banana grasp: the files of amendments 1-11 were
+# run with the earlier pinch, so at the current code their banana_on_plate cells come out
+# differently (their other seven tasks' demos are bit-identical); amendment 12's pinch
+# runs come from a checkout of the commit before it (PINCH_COMMIT). About 5.5 hours on 2 cores when the eight trained ablation priors are present; their
 # datasets and trainings, made first where a prior is absent, add about 5 hours.
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
+PINCH_COMMIT := cf9a0d7
+PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
 		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
@@ -375,6 +380,22 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		> $$R/fresh-$$1-paired.json.tmp || exit 1; \
 		for f in fidelity-$$1 demo-fidelity-$$1 $$3-pooled fresh-$$1-pooled fresh-$$1-paired; do \
 		mv $$R/$$f.json.tmp $$R/$$f.json; done; done
+	# Amendment 12: the human's new banana grasp, the bundled prior on fresh sets 231000 and 241000; beside
+	# it banana_on_plate with the earlier pinch from a checkout of PINCH_COMMIT; Table III's banana row.
+	rm -rf $(PINCH_TREE) && git worktree prune && git worktree add --detach $(PINCH_TREE) $(PINCH_COMMIT)
+	for s in "231000 fresh-mixed-12 fresh-banana-pinch-12" "241000 fresh-mixed-12-2 fresh-banana-pinch-12-2"; do \
+		set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		(cd $(PINCH_TREE) && PYTHONPATH=. $(abspath $(PY)) -m app.cli eval --tasks banana_on_plate --episodes 8 \
+		--seeds 2 --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out $(CURDIR)/docs/results/$$3) || exit 1; done
+	git worktree remove --force $(PINCH_TREE)
+	for s in "demo-scene-12" "shift-5cm-12 --keypoint-shift 0.05" "thumb-index-12 --variant thumb-index"; do \
+		set -- $$s; out=$$1; shift; \
+		$(VENV)/bin/demodiffusion eval --spread 0 --tasks banana_on_plate --methods kinematic,demodiffusion \
+		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/$$out "$$@" || exit 1; done
+	$(call pool,fresh-mixed-12 fresh-mixed-12-2,fresh-mixed-12-pooled.json)
+	$(call pool,fresh-banana-pinch-12 fresh-banana-pinch-12-2,fresh-banana-pinch-12-pooled.json)
 	# The iron_right diagnostic at the paper's 8 actions per re-plan, the bundled prior and the flow one.
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
