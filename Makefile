@@ -396,6 +396,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/$$out "$$@" || exit 1; done
 	$(call pool,fresh-mixed-12 fresh-mixed-12-2,fresh-mixed-12-pooled.json)
 	$(call pool,fresh-banana-pinch-12 fresh-banana-pinch-12-2,fresh-banana-pinch-12-pooled.json)
+	$(PY) -m bench.grasp_offsets --task banana_on_plate --noise-level 0.2 --open-loop 8 --json \
+		$(call keep,docs/results/grasp-offsets-banana_on_plate-ol8.json)
 	# The iron_right diagnostic at the paper's 8 actions per re-plan, the bundled prior and the flow one.
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
