@@ -398,6 +398,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(call pool,fresh-banana-pinch-12 fresh-banana-pinch-12-2,fresh-banana-pinch-12-pooled.json)
 	$(PY) -m bench.grasp_offsets --task banana_on_plate --noise-level 0.2 --open-loop 8 --json \
 		$(call keep,docs/results/grasp-offsets-banana_on_plate-ol8.json)
+	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt --json \
+		$(call keep,docs/results/demo-fidelity-12.json)
 	# The iron_right diagnostic at the paper's 8 actions per re-plan, the bundled prior and the flow one.
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
