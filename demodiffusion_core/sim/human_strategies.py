@@ -570,9 +570,9 @@ class PickPlaceHuman(HumanStrategy):
         if row is None:
             R = align(gap, closing, reach, approach)
         else:
-            senses = [(a, b) for a in (1.0, -1.0) for b in (1.0, -1.0)]
-            R = max((align(gap, a * np.asarray(closing, float), kp[20] - kp[8], b * np.asarray(row, float))
-                     for a, b in senses), key=lambda rot: float((rot @ reach) @ approach))
+            senses = [(sc, sr) for sc in (1.0, -1.0) for sr in (1.0, -1.0)]  # of closing, of row
+            R = max((align(gap, sc * np.asarray(closing, float), kp[20] - kp[8], sr * np.asarray(row, float))
+                     for sc, sr in senses), key=lambda rot: float((rot @ reach) @ approach))
         up = np.array([0.0, 0.0, 1.0])
         open_c = pinch_closure(b.shape, b.flexion, width + 0.04, tips)  # pre-shaped 4 cm wider than the object
         b.place(R, grasp + 0.10 * up, open_c, 0.5, contact=False)
