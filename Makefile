@@ -389,6 +389,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		(cd $(PINCH_TREE) && PYTHONPATH=. $(abspath $(PY)) -m app.cli eval --tasks banana_on_plate --episodes 8 \
 		--seeds 2 --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
 		--out $(CURDIR)/docs/results/$$3) || exit 1; done
+	(cd $(PINCH_TREE) && PYTHONPATH=. $(abspath $(PY)) $(CURDIR)/bench/demo_reach.py --tasks banana_on_plate --json) \
+		$(call keep,docs/results/demo-reach-pinch.json)
 	git worktree remove --force $(PINCH_TREE)
 	for s in "demo-scene-12" "shift-5cm-12 --keypoint-shift 0.05" "thumb-index-12 --variant thumb-index"; do \
 		set -- $$s; out=$$1; shift; \
@@ -400,6 +402,7 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(call keep,docs/results/grasp-offsets-banana_on_plate-ol8.json)
 	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt --json \
 		$(call keep,docs/results/demo-fidelity-12.json)
+	$(PY) -m bench.demo_reach --json $(call keep,docs/results/demo-reach-12.json)
 	# The iron_right diagnostic at the paper's 8 actions per re-plan, the bundled prior and the flow one.
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
