@@ -7,15 +7,16 @@ losses (README "Re-planning every step"). In `--scenes` scenes of the eval strea
 distractors) the task's demo runs kinematically and with DemoDiffusion at one k. Per episode
 it reports the TCP when the first close command is sent, in the frame of the task's first object
 at its start pose (metres), how far that object moved (its end position minus its start, in
-the world frame, metres), its end tilt from upright (degrees), the closing step and the
-outcome. A diagnostic, not an evaluation: its scenes are not the protocol's.
+the world frame, metres), its end tilt from upright (degrees), the closing step, the outcome,
+and for each limit of the safety layer the number of steps at which it changed the command. A diagnostic, not an evaluation: its scenes are not the protocol's.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass
+from collections import Counter
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -25,7 +26,8 @@ from demodiffusion_core.version import code_version
 @dataclass(frozen=True)
 class GraspRecord:
     """One episode. close_step: the step that sends the first close command; tcp_at_close: (3,)
-    m, the TCP then, in the object's start frame (None for both if the gripper never closed); moved: (3,) m, world frame; tilt_deg: the object's z axis from vertical at the end."""
+    m, the TCP then, in the object's start frame (None for both if the gripper never closed); moved: (3,) m, world frame; tilt_deg: the object's z axis from vertical at the end;
+    limit_steps: safety limit name (`robot.safety.LIMIT_NAMES`) -> steps at which it changed the command."""
 
     seed: int
     method: str
@@ -34,19 +36,39 @@ class GraspRecord:
     tcp_at_close: tuple[float, float, float] | None
     moved: tuple[float, float, float]
     tilt_deg: float
+    limit_steps: dict[str, int] = field(default_factory=dict)
+
+
+class LimitLog:
+    """A task environment that counts, per limit of its robot's safety layer, the steps at which
+    that limit changed the command; everything else is the wrapped environment's."""
+
+    def __init__(self, env) -> None:
+        self._env = env
+        self.counts: Counter[str] = Counter()
+
+    def __getattr__(self, name: str):
+        return getattr(self._env, name)
+
+    def step(self, action: np.ndarray):
+        obs = self._env.step(action)
+        self.counts.update(self._env.robot.safety.last_report.limited)
+        return obs
 
 
 def grasp_record(seed: int, method: str, success: bool, gripper: np.ndarray, tcp_path: np.ndarray,
-                 start: np.ndarray, end: np.ndarray) -> GraspRecord:
+                 start: np.ndarray, end: np.ndarray, limit_steps: dict[str, int] | None = None) -> GraspRecord:
     """The record of one episode from its executed gripper commands (T,), its TCP path (T + 1, 3)
-    (m; row t is the TCP before step t) and the object's (4, 4) world poses at the start and the end."""
+    (m; row t is the TCP before step t), the object's (4, 4) world poses at the start and the end, and
+    the steps each safety limit changed the command."""
     closed = np.flatnonzero(np.asarray(gripper) >= 0.5)
     step = int(closed[0]) if closed.size else None
     at = None
     if step is not None:
         at = tuple(float(v) for v in (np.linalg.inv(start) @ np.r_[tcp_path[step], 1.0])[:3])
     tilt = float(np.degrees(np.arccos(np.clip(end[2, 2], -1.0, 1.0))))
-    return GraspRecord(seed, method, bool(success), step, at, tuple(float(v) for v in end[:3, 3] - start[:3, 3]), tilt)
+    return GraspRecord(seed, method, bool(success), step, at, tuple(float(v) for v in end[:3, 3] - start[:3, 3]), tilt,
+                       dict(sorted((limit_steps or {}).items())))
 
 
 def run(task_name: str, scenes: int, base_seed: int, k: float, open_loop: int, checkpoint: str | None) -> dict:
@@ -69,14 +91,15 @@ def run(task_name: str, scenes: int, base_seed: int, k: float, open_loop: int, c
         body = layout.objects[0].name
         for method, level in (("kinematic", 0.0), ("demodiffusion", k)):
             env = TaskEnv(task, layout)
+            log = LimitLog(env)
             try:
                 start = env.body_pose(body).copy()
                 config = ExecutorConfig(method=method, noise_level=level, horizon=policy.config.horizon,
                                         open_loop=open_loop, seed=seed)  # type: ignore[arg-type]
-                episode = execute(env, demo, config, policy if method != "kinematic" else None)
+                episode = execute(log, demo, config, policy if method != "kinematic" else None)
                 gripper = np.concatenate([r.executed[:, 7] for r in episode.replans])
                 records.append(grasp_record(seed, method, episode.success, gripper, episode.tcp_path, start,
-                                            env.body_pose(body)))
+                                            env.body_pose(body), dict(log.counts)))
             finally:
                 env.close()
     return {"task": task_name, "object": body, "noise_level": k, "open_loop": open_loop, "base_seed": base_seed,
@@ -108,8 +131,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in result["episodes"]:
         at = "never closed" if r["tcp_at_close"] is None else " ".join(f"{100 * v:+.1f}" for v in r["tcp_at_close"])
         moved = " ".join(f"{100 * v:+.1f}" for v in r["moved"])
+        limits = " ".join(f"{k} {n}" for k, n in r["limit_steps"].items())
         print(f"{r['seed']} {r['method']:<13} {'ok  ' if r['success'] else 'fail'} close@{r['close_step']} "
-              f"tcp {at}  moved {moved}  tilt {r['tilt_deg']:.0f}")
+              f"tcp {at}  moved {moved}  tilt {r['tilt_deg']:.0f}  limited {limits or '-'}")
     return 0
 
 

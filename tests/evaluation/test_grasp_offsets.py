@@ -4,7 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.grasp_offsets import grasp_record, run
+from types import SimpleNamespace
+
+from bench.grasp_offsets import LimitLog, grasp_record, run
 from tests.policy.conftest import train_tiny_policy
 
 
@@ -28,6 +30,33 @@ def test_the_close_is_read_in_the_objects_start_frame() -> None:
     assert r.tilt_deg == pytest.approx(90.0)
     never = grasp_record(7, "kinematic", False, np.zeros(3), path, start, start)
     assert never.close_step is None and never.tcp_at_close is None and never.tilt_deg == pytest.approx(0.0)
+    assert never.limit_steps == {}
+
+
+class _FakeEnv:
+    """Reports, step by step, the limits its safety layer applied; counts its other calls."""
+
+    def __init__(self, reports) -> None:
+        self._reports = iter(reports)
+        self.robot = SimpleNamespace(safety=SimpleNamespace(last_report=None))
+        self.resets = 0
+
+    def reset(self, q):
+        self.resets += 1
+        return "obs"
+
+    def step(self, action):
+        self.robot.safety.last_report = SimpleNamespace(limited=next(self._reports))
+        return "obs"
+
+
+def test_the_limit_log_counts_the_steps_each_limit_changed() -> None:
+    env = _FakeEnv([(), ("joint_limit",), ("velocity", "joint_limit"), ("workspace",)])
+    log = LimitLog(env)
+    assert log.reset(None) == "obs" and env.resets == 1  # everything else is the wrapped env's
+    for _ in range(4):
+        log.step(np.zeros(8))
+    assert dict(log.counts) == {"joint_limit": 2, "velocity": 1, "workspace": 1}
 
 
 @pytest.mark.slow
@@ -37,6 +66,8 @@ def test_runs_both_methods_per_scene(tmp_path, monkeypatch) -> None:
     r = run("iron_right", 1, 900000, 0.4, 8, None)
     assert r["object"] == "iron" and [e["method"] for e in r["episodes"]] == ["kinematic", "demodiffusion"]
     kinematic = r["episodes"][0]
+    assert all(set(e["limit_steps"]) <= {"velocity", "acceleration", "joint_limit", "workspace", "tcp_speed"}
+               for e in r["episodes"])
     # the person's demo closes on the iron's handle from above: beside its centre, above its body
     assert kinematic["close_step"] is not None and 0.05 < kinematic["tcp_at_close"][2] < 0.15
     assert np.linalg.norm(kinematic["tcp_at_close"][:2]) < 0.08
