@@ -8,7 +8,8 @@ distractors) the task's demo runs kinematically and with DemoDiffusion at one k.
 it reports the TCP when the first close command is sent, in the frame of the task's first object
 at its start pose (metres), how far that object moved (its end position minus its start, in
 the world frame, metres), its end tilt from upright (degrees), the closing step, the outcome,
-and for each limit of the safety layer the number of steps at which it changed the command. A diagnostic, not an evaluation: its scenes are not the protocol's.
+and for each limit of the safety layer the number of steps at which it changed the command.
+A diagnostic, not an evaluation: its scenes are not the protocol's.
 """
 from __future__ import annotations
 

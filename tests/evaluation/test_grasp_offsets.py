@@ -1,10 +1,10 @@
 """bench.grasp_offsets: where the gripper closes, in the object's start frame."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
-
-from types import SimpleNamespace
 
 from bench.grasp_offsets import LimitLog, grasp_record, run
 from tests.policy.conftest import train_tiny_policy
