@@ -46,6 +46,7 @@ def refine(
     generator: torch.Generator | None = None,
     demonstrator: str | None = None,
     draws: int = 1,
+    noise: np.ndarray | None = None,
 ) -> np.ndarray:
     """Refine retargeted chunk(s) at noise level k.
 
@@ -60,6 +61,8 @@ def refine(
             for a prior conditioned on it; ignored by any other. None: "person"
             for k < 1, "expert" (the base policy's default) at k = 1.
         draws: noise draws per chunk, averaged (0 < k < 1; 1 is the paper's method).
+        noise: (B, H, 8) or (H, 8) the standard-normal eps itself instead of drawing it
+            from `generator` (one draw per chunk: `draws` 1; an in-process policy only).
 
     Returns:
         Refined actions, same shape as `retargeted`.
@@ -79,9 +82,17 @@ def refine(
     if k == 0.0:
         return chunk.copy()
     batch = chunk[None] if single else chunk
-    who = {"demonstrator": demonstrator} if getattr(policy.config, "demonstrator_conditioning", False) else {}
+    options: dict = {"demonstrator": demonstrator} if getattr(policy.config, "demonstrator_conditioning", False) else {}
+    if noise is not None:
+        if draws != 1:
+            raise ValidationError(f"noise: given with draws {draws}, expected draws 1 (one eps per chunk)")
+        if not isinstance(policy, DiffusionPolicy):  # a remote policy draws its own eps on the server
+            raise ValidationError(f"noise: given to a {type(policy).__name__}, expected an in-process "
+                                  "DiffusionPolicy (a remote policy draws its own noise from the request's seed)")
+        noise = np.asarray(noise, dtype=np.float64)
+        options["noise"] = noise[None] if noise.ndim == 2 else noise
     if draws == 1 or k == 1.0:
-        out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator, **who)
+        out = policy.sample(obs, prompt, init_actions=batch, noise_level=k, generator=generator, **options)
     else:
         obs_b = np.asarray(obs, dtype=np.float64)
         obs_b = obs_b[None] if obs_b.ndim == 2 else obs_b
@@ -90,6 +101,6 @@ def refine(
             raise ValidationError(f"obs: {len(obs_b)} rows and prompt: {len(prompts)} for {len(batch)} chunks, "
                                   "expected one of each per chunk")
         tiled = policy.sample(np.repeat(obs_b, draws, axis=0), [p for p in prompts for _ in range(draws)],
-                              init_actions=np.repeat(batch, draws, axis=0), noise_level=k, generator=generator, **who)
+                              init_actions=np.repeat(batch, draws, axis=0), noise_level=k, generator=generator, **options)
         out = np.asarray(tiled).reshape(len(batch), draws, *batch.shape[1:]).mean(axis=1)
     return out[0] if single else out

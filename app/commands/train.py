@@ -33,6 +33,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=run_info)
 
+    d = info.add_parser("sampling", help="copy a checkpoint with its sampling settings changed (weights unchanged)",
+                        description="Write a copy of a checkpoint that samples differently: --clip-to-chunk on widens "
+                        "DDIM's x0 clamp to the refined chunk's own range when refining (PolicyConfig.clip_to_chunk).")
+    d.add_argument("--checkpoint", type=Path, help="source checkpoint (default: the bundled policy); never modified")
+    d.add_argument("--clip-to-chunk", required=True, choices=("on", "off"), help="refinement's clamp covers the chunk")
+    d.add_argument("--out", required=True, type=Path, help="the copy to write")
+    d.add_argument("--json", action="store_true", help="print one JSON object")
+    d.set_defaults(func=run_sampling)
+
     from app.commands import policy_serve
 
     policy_serve.register(info)  # `policy serve`: the websocket policy server (app/commands/policy_serve.py)
@@ -93,4 +102,16 @@ def run_info(args: argparse.Namespace) -> int:
         "final_loss": losses[-1][1] if losses else None,
     }
     emit(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items() if k != "config"))
+    return 0
+
+
+def run_sampling(args: argparse.Namespace) -> int:
+    from demodiffusion_core.policy.bundled import bundled_checkpoint_path
+    from demodiffusion_core.policy.checkpoint import derive_checkpoint, file_hash
+
+    source = args.checkpoint or bundled_checkpoint_path()
+    out = derive_checkpoint(source, args.out, clip_to_chunk=args.clip_to_chunk == "on")
+    result = {"checkpoint": str(out), "checkpoint_sha256": file_hash(out), "source": str(source),
+              "source_sha256": file_hash(source), "clip_to_chunk": args.clip_to_chunk == "on"}
+    emit(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
     return 0

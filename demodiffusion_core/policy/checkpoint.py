@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from demodiffusion_core.atomic import atomic_write
-from demodiffusion_core.errors import DemoFormatError
+from demodiffusion_core.errors import DemoFormatError, ValidationError
 from demodiffusion_core.policy.config import PolicyConfig
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.policy import DiffusionPolicy
@@ -23,6 +23,8 @@ from demodiffusion_core.version import code_version
 
 FORMAT = "demodiffusion-policy"
 FORMAT_VERSION = 1
+#: Config fields that change how a trained network is sampled, not what it learned.
+SAMPLING_FIELDS: tuple[str, ...] = ("clip_sample", "clip_to_chunk")
 
 
 def save_checkpoint(policy: DiffusionPolicy, path: str | os.PathLike, *, dataset_hash: str, train_record: dict) -> Path:
@@ -72,6 +74,27 @@ def load_policy(path: str | os.PathLike) -> tuple[DiffusionPolicy, dict]:
     policy.eval()
     meta = {k: v for k, v in payload.items() if k != "state_dict"}
     return policy, meta
+
+
+def derive_checkpoint(path: str | os.PathLike, out: str | os.PathLike, **sampling: object) -> Path:
+    """Write a copy of the checkpoint at `path` to `out` with sampling settings changed
+    (`SAMPLING_FIELDS`, e.g. clip_to_chunk=True); weights, normalizers, prompts and the
+    training record are the source's. The copy records `derived_from`: the source's
+    sha256, its code version and the changes. `out` must not be the source."""
+    path, out = Path(path), Path(out)
+    unknown = sorted(set(sampling) - set(SAMPLING_FIELDS))
+    if unknown or not sampling:
+        raise ValidationError(f"sampling settings: {unknown or 'none'}, expected some of {', '.join(SAMPLING_FIELDS)}")
+    if out.resolve() == path.resolve():
+        raise ValidationError(f"out: {out} is the source checkpoint, expected a new file (the source is kept)")
+    payload = read_checkpoint(path)
+    config = {**payload["config"], **sampling}
+    PolicyConfig.from_dict(config)  # a ValidationError naming a bad value
+    payload["derived_from"] = {"sha256": file_hash(path), "code_version": payload.get("code_version"),
+                               "changes": dict(sampling)}
+    payload["config"] = config
+    payload["code_version"] = code_version()
+    return atomic_write(out, lambda f: torch.save(payload, f))
 
 
 def file_hash(path: str | os.PathLike) -> str:

@@ -13,7 +13,7 @@ Prediction = Literal["epsilon", "sample"]
 
 #: What a checkpoint written before a field existed was trained with.
 LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "clip_sample": 1.0,
-                 "action_representation": "velocity", "demonstrator_conditioning": False}
+                 "action_representation": "velocity", "demonstrator_conditioning": False, "clip_to_chunk": False}
 
 #: Who made a training episode's actions (a dataset folder's manifest says which:
 #: `sim dataset --demonstrator`): "expert", a robot-native controller (the scripted
@@ -55,6 +55,15 @@ class PolicyConfig:
         clip_sample: DDIM clamps its x0 estimate to [-clip_sample, clip_sample]
             (normalized units) at every step: 5 standard deviations by default
             (with min-max normalization, 1 was the data's whole range).
+        clip_to_chunk: when refining (0 < k < 1), widen that clamp, per chunk and
+            action dimension, to the refined chunk's own largest magnitude, so the
+            clamp never cuts what the demonstration itself commands. A person's
+            retargeted chunks reach 7.4 standard deviations of the robot data
+            (catch-up motions at the velocity limits; 14 % of the evaluation demos'
+            chunks pass 5), and the fixed clamp cut them at every step, at any k > 0
+            (`bench.noise_kept`, README "What refinement's deviation is made of").
+            The base policy (k = 1) is unchanged. False in every checkpoint written
+            before the field existed, so they sample as they did.
         action_representation: what the network models (`policy.action_space`):
             "velocity" (the DROID joint-velocity chunk itself) or "position" (each
             chunk as joint displacements from its starting configuration,
@@ -98,6 +107,7 @@ class PolicyConfig:
     action_normalization: str = "std"
     prediction: str = "epsilon"
     clip_sample: float = 5.0
+    clip_to_chunk: bool = True
     action_representation: str = "velocity"
     demonstrator_conditioning: bool = False
     down_dims: tuple[int, ...] = (64, 128, 256)
@@ -139,6 +149,8 @@ class PolicyConfig:
             raise ValidationError(f"clip_sample: {self.clip_sample!r}, expected > 0")
         if self.inference_steps > self.train_timesteps and self.objective == "ddim":
             raise ValidationError("inference_steps: more DDIM steps than training timesteps")
+        if not isinstance(self.clip_to_chunk, bool):
+            raise ValidationError(f"clip_to_chunk: {self.clip_to_chunk!r}, expected true or false")
         if not isinstance(self.demonstrator_conditioning, bool):
             raise ValidationError(f"demonstrator_conditioning: {self.demonstrator_conditioning!r}, expected true or false")
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))

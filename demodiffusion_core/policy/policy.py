@@ -161,6 +161,7 @@ class DiffusionPolicy(nn.Module):
         noise_level: float = 1.0,
         generator: torch.Generator | None = None,
         demonstrator: str = DEMONSTRATORS[0],
+        noise: np.ndarray | None = None,
     ) -> np.ndarray:
         """Sample (B, H, 8) action chunks; see the module docstring.
 
@@ -172,6 +173,9 @@ class DiffusionPolicy(nn.Module):
             generator: torch generator for the noise (reproducible results).
             demonstrator: whose way of doing the task to sample ("expert" or
                 "person"); only a policy with `config.demonstrator_conditioning` uses it.
+            noise: (B, H, 8) the standard-normal eps to use instead of drawing it from
+                `generator` (for diagnostics that need the draw itself,
+                `evaluation.noise_kept`); None draws it, as every caller does.
 
         Returns:
             (B, H, 8) float64 raw actions, gripper clipped to [0, 1].
@@ -183,21 +187,54 @@ class DiffusionPolicy(nn.Module):
             raise ValidationError(f"init_actions: required when noise_level < 1 (got {k})")
         c = self.config
         B = len(obs)
-        eps = torch.randn((B, c.horizon, c.action_dim), generator=generator)
+        eps = torch.randn((B, c.horizon, c.action_dim), generator=generator) if noise is None else self._check_noise(noise, B)
         n = steps_for_noise_level(k, c.inference_steps)
         if n == 0:
             return init_actions.copy()
         cond = self.condition(torch.from_numpy(self.obs_normalizer.normalize(obs)).float(), self.embed_prompts(prompts, B), who)
         a = None if n == c.inference_steps else torch.from_numpy(self.normalize_actions(init_actions)).float()
         x = self._denoise(eps, a, n, cond)
-        out = from_model_space(self.action_normalizer.denormalize(x.double().numpy()), c.action_representation)
+        out = self.denormalize_actions(x.double().numpy())
         out[..., GRIPPER] = np.clip(out[..., GRIPPER], 0.0, 1.0)
         return out
+
+    def _check_noise(self, noise: np.ndarray, batch: int) -> torch.Tensor:
+        c = self.config
+        noise = np.asarray(noise, dtype=np.float64)
+        want = (batch, c.horizon, c.action_dim)
+        if noise.shape != want:
+            raise ValidationError(f"noise: shape {noise.shape}, expected {want} (one standard-normal draw per action)")
+        if not np.all(np.isfinite(noise)):
+            raise ValidationError("noise: non-finite values, expected finite standard-normal draws")
+        return torch.from_numpy(noise).float()
 
     def normalize_actions(self, actions: np.ndarray) -> np.ndarray:
         """(..., H, 8) raw velocity chunks -> the network's normalized representation
         (`config.action_representation`, then the action normalizer)."""
         return self.action_normalizer.normalize(to_model_space(actions, self.config.action_representation))
+
+    def denormalize_actions(self, x: np.ndarray) -> np.ndarray:
+        """The inverse of `normalize_actions`: (..., H, 8) normalized chunks in the
+        network's representation -> raw velocity chunks (gripper not clipped)."""
+        return from_model_space(self.action_normalizer.denormalize(np.asarray(x, dtype=np.float64)),
+                                self.config.action_representation)
+
+    def noise_scale(self, noise_level: float) -> float:
+        """sigma of a refinement at level k: the noised chunk, rescaled to the chunk's
+        own scale, is a + sigma eps in normalized units (`refine`'s equation). DDIM:
+        sqrt((1 - abar) / abar) at the first of the round(S k) steps run; flow: t0 / (1 - t0).
+        0 at k = 0; infinite where the chunk is not used at all (n = S)."""
+        c = self.config
+        n = steps_for_noise_level(check_unit_interval("noise_level", noise_level), c.inference_steps)
+        if n == 0:
+            return 0.0
+        if n == c.inference_steps:
+            return float("inf")
+        if c.objective == "ddim":
+            abar = float(self.alphas_cumprod[ddim_timesteps(c.train_timesteps, c.inference_steps)[c.inference_steps - n]])
+            return float(np.sqrt((1.0 - abar) / abar))
+        t0 = float(flow_times(c.inference_steps)[c.inference_steps - n])
+        return t0 / (1.0 - t0)
 
     def _denoise(self, eps: torch.Tensor, a: torch.Tensor | None, n: int, cond: torch.Tensor) -> torch.Tensor:
         """Run the last n of the S steps. a is the normalized chunk to noise (None: start
@@ -209,12 +246,15 @@ class DiffusionPolicy(nn.Module):
             ts = ddim_timesteps(c.train_timesteps, S)[S - n :]
             abar = self.alphas_cumprod.float()
             x = eps if a is None else abar[ts[0]].sqrt() * a + (1 - abar[ts[0]]).sqrt() * eps
+            clip: float | torch.Tensor = c.clip_sample
+            if a is not None and c.clip_to_chunk:  # (B, 1, A): never below the chunk's own magnitude
+                clip = torch.clamp(a.abs().amax(dim=1, keepdim=True), min=c.clip_sample)
             for i, t in enumerate(ts):
                 out = self.net(x, torch.full((B,), int(t)), cond)
                 if c.prediction == "sample":  # the same update, from the network's x0
                     out = (x - abar[t].sqrt() * out) / (1 - abar[t]).sqrt()
                 abar_prev = abar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0)
-                x = ddim_step(x, out, abar[t], abar_prev, clip=c.clip_sample)
+                x = ddim_step(x, out, abar[t], abar_prev, clip=clip)
             return x
         times = flow_times(S)[S - n :]
         t0 = float(times[0])

@@ -54,9 +54,11 @@ def steps_for_noise_level(noise_level: float, steps: int) -> int:
 
 
 def ddim_step(
-    x: torch.Tensor, eps_hat: torch.Tensor, abar_t: torch.Tensor, abar_prev: torch.Tensor, clip: float = 1.0
+    x: torch.Tensor, eps_hat: torch.Tensor, abar_t: torch.Tensor, abar_prev: torch.Tensor,
+    clip: float | torch.Tensor = 1.0,
 ) -> torch.Tensor:
-    """One deterministic DDIM update from timestep t to the previous grid point."""
+    """One deterministic DDIM update from timestep t to the previous grid point; the x0
+    estimate is clamped to [-clip, clip] (a number, or a tensor broadcast against x)."""
     x0 = (x - torch.sqrt(1 - abar_t) * eps_hat) / torch.sqrt(abar_t)
     x0 = x0.clamp(-clip, clip)
     eps_hat = (x - torch.sqrt(abar_t) * x0) / torch.sqrt(1 - abar_t)

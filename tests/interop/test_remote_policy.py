@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.remote import (
     RemotePolicy,
     RemotePolicyError,
@@ -92,6 +93,19 @@ def test_noise_level_limits_over_the_wire(server, policy, inputs) -> None:
             got = refine(remote, obs, PROMPT, chunk, k, torch.Generator().manual_seed(4))
             want = refine(policy, obs, PROMPT, chunk, k, torch.Generator().manual_seed(seed))
             np.testing.assert_array_equal(got, want)
+    finally:
+        remote.close()
+
+
+def test_an_explicit_noise_draw_is_refused_for_a_remote_policy(server, policy, inputs) -> None:
+    obs, chunk = inputs
+    eps = np.random.default_rng(0).normal(size=chunk.shape)
+    local = refine(policy, obs, PROMPT, chunk, 0.2, noise=eps)  # in process: the draw is used
+    assert np.all(np.isfinite(local)) and not np.allclose(local, chunk)
+    remote = RemotePolicy(server.url)
+    try:
+        with pytest.raises(ValidationError, match="noise: given to a RemotePolicy, expected an in-process"):
+            refine(remote, obs, PROMPT, chunk, 0.2, noise=eps)
     finally:
         remote.close()
 

@@ -54,6 +54,32 @@ def train_tiny_policy(root: Path):
     return ckpt, policy
 
 
+def tiny_policy_with_chunks(root: Path):
+    """`train_tiny_policy` and the re-plan chunks of its own toy episodes, 8 actions per
+    re-plan (`evaluation.fidelity.chunks_from_episodes`): (checkpoint, policy, chunks)."""
+    from demodiffusion_core.evaluation.fidelity import chunks_from_episodes
+
+    ckpt, policy = train_tiny_policy(root)
+    episodes = []
+    for f in sorted((root / "dataset" / "episodes").glob("*.npz")):
+        with np.load(f) as z:
+            episodes.append({k: z[k] for k in z.files})
+    c = policy.config
+    return ckpt, policy, chunks_from_episodes(episodes, c.horizon, c.n_obs_steps, 8)
+
+
+def oracle_net(eps):
+    """A denoising network that predicts the noise draw exactly (it is given the draws,
+    (N, H, 8), in the order they are made): DDIM then returns the chunk it was given."""
+    from torch import nn
+
+    class OracleNet(nn.Module):
+        def forward(self, x, t, cond):
+            return eps[: len(x)]
+
+    return OracleNet()
+
+
 def write_dataset(root: Path, episodes: int = 6, steps: int = 30, seed: int = 0) -> Path:
     rng = np.random.default_rng(seed)
     (root / "episodes").mkdir(parents=True)
