@@ -221,12 +221,20 @@ levers-flow: install $(PRIOR_FLOW)
 # The protocol's first run and its ablation used the ready-start priors: they are rebuilt
 # from git (PRIOR_READY) and by policy-tasktrained-ready; amendments 1-3 used the
 # experts-only generalist (PRIOR_EXPERT, from git), amendment 4 the bundled prior.
-EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2
+# Every run before amendment 13 sampled the bundled weights with the fixed x0 clamp: PRIOR_MIXED is that
+# file itself, from git (sha256 60811fe1...). EVAL names it; a run that names another --checkpoint later on
+# its line gets that one (argparse keeps the last).
+PRIOR_MIXED := recordings/policy-mixed-fixedclip.ckpt
+$(PRIOR_MIXED):
+	@mkdir -p recordings
+	git show ee87b3e:demodiffusion_core/data/policy-default.ckpt > $@.tmp && mv $@.tmp $@
+PRIOR_CLIPTOCHUNK := recordings/policy-default-cliptochunk.ckpt
+EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --checkpoint $(PRIOR_MIXED)
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
-results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
+results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
 		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW)
-	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-mixed.json)
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
 		$(call keep,docs/results/fidelity-generalist-ready.json)
@@ -257,18 +265,18 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(PY) -m bench.compare_results --plot docs/results/fresh-pooled-priors.png docs/results/fresh-expert-pooled.json \
 		docs/results/fresh-mixed-pooled.json --labels "experts-only generalist,mixed generalist (bundled)" \
 		--title "48 fresh scenes per task (base seeds 61000, 71000, 81000), 95 % intervals on the averages"
-	# Table III (robustness) with the bundled prior.
-	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
+	# Table III (robustness) with the bundled weights and the fixed clamp (PRIOR_MIXED).
+	$(VENV)/bin/demodiffusion eval --checkpoint $(PRIOR_MIXED) --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/demo-scene
-	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
+	$(VENV)/bin/demodiffusion eval --checkpoint $(PRIOR_MIXED) --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --keypoint-shift 0.05 --out docs/results/shift-5cm
-	$(VENV)/bin/demodiffusion eval --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
+	$(VENV)/bin/demodiffusion eval --checkpoint $(PRIOR_MIXED) --spread 0 --tasks close_laptop,banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --variant thumb-index --out docs/results/thumb-index
 	for c in "demo-scene" "shift-5cm --keypoint-shift 0.05" "thumb-index --variant thumb-index"; do set -- $$c; \
 		$(VENV)/bin/demodiffusion eval --checkpoint $(PRIOR_EXPERT) --spread 0 --tasks close_laptop,banana_on_plate \
 		--methods kinematic,demodiffusion --noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 $$2 $$3 \
 		--out docs/results/expert-prior/$$1 || exit 1; done
-	$(VENV)/bin/demodiffusion rollout --task close_laptop --seed 31000 --noise-level 0.2 \
+	$(VENV)/bin/demodiffusion rollout --checkpoint $(PRIOR_MIXED) --task close_laptop --seed 31000 --noise-level 0.2 \
 		--plot docs/results/rollouts-close_laptop.png --json $(call keep,docs/results/rollouts-close_laptop.json)
 	# The ablation: priors trained on the evaluation tasks, ready-start (protocol seeds) and start-spread (fresh seeds).
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
@@ -293,21 +301,21 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-person.ckpt --json \
 		$(call keep,docs/results/fidelity-person.json)
 	# Start states and fidelity on the person's chunks, for the four priors.
-	$(PY) -m bench.start_states --json $(call keep,docs/results/start-states-mixed.json)
+	$(PY) -m bench.start_states --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/start-states-mixed.json)
 	$(PY) -m bench.start_states --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/start-states-generalist.json)
 	$(PY) -m bench.start_states --checkpoint $(PRIOR_READY) --json $(call keep,docs/results/start-states-generalist-ready.json)
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained.ckpt --json \
 		$(call keep,docs/results/start-states-tasktrained.json)
 	$(PY) -m bench.start_states --checkpoint recordings/policy-tasktrained-ready.ckpt --json \
 		$(call keep,docs/results/start-states-tasktrained-ready.json)
-	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt \
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_MIXED) \
 		--checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/demo-fidelity-mixed.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) \
 		--checkpoint recordings/policy-tasktrained.ckpt --checkpoint recordings/policy-tasktrained-ready.ckpt --checkpoint recordings/policy-person.ckpt \
 		--json $(call keep,docs/results/demo-fidelity.json)
 	# Amendment 5: the demonstrator-conditioned generalist beside the bundled one on fresh sets 91000 and 101000.
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --json $(call keep,docs/results/fidelity-demonstrator.json)
-	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --checkpoint demodiffusion_core/data/policy-default.ckpt \
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --checkpoint $(PRIOR_MIXED) \
 		--json $(call keep,docs/results/demo-fidelity-demonstrator.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --demonstrator expert --json \
 		$(call keep,docs/results/demo-fidelity-demonstrator-told-expert.json)
@@ -343,8 +351,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --draws 8 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
-	$(VENV)/bin/demodiffusion bench fidelity --draws 8 --json $(call keep,docs/results/fidelity-draws8.json)
-	$(PY) -m bench.demo_fidelity --draws 8 --json $(call keep,docs/results/demo-fidelity-draws8.json)
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --draws 8 --json $(call keep,docs/results/fidelity-draws8.json)
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_MIXED) --draws 8 --json $(call keep,docs/results/demo-fidelity-draws8.json)
 	$(call pool,fresh-mixed-6 fresh-mixed-7,fresh-mixed-67-pooled.json)
 	$(call paired,fresh-draws8 fresh-draws8-2,fresh-mixed-6 fresh-mixed-7,fresh-draws8-paired.json,--same-prior)
 	# Amendments 8-9: the bundled prior's DemoDiffusion re-planning every step beside 8 actions per re-plan,
@@ -354,8 +362,8 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
-	$(PY) -m bench.closed_loop_fidelity --json $(call keep,docs/results/closed-loop-fidelity.json)
-	$(PY) -m bench.grasp_offsets --task iron_right --json $(call keep,docs/results/grasp-offsets-iron_right.json)
+	$(PY) -m bench.closed_loop_fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/closed-loop-fidelity.json)
+	$(PY) -m bench.grasp_offsets --checkpoint $(PRIOR_MIXED) --task iron_right --json $(call keep,docs/results/grasp-offsets-iron_right.json)
 	$(call pool,fresh-mixed-8 fresh-mixed-8-2,fresh-mixed-8-pooled.json)
 	$(call paired,fresh-replan1 fresh-replan1-2,fresh-mixed-8 fresh-mixed-8-2,fresh-replan1-paired.json,--same-prior)
 	# Amendment 9: amendment 8 replicated on fresh sets 171000 and 181000, alone and pooled with amendment 8's.
@@ -394,19 +402,35 @@ results: install $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY
 	git worktree remove --force $(PINCH_TREE)
 	for s in "demo-scene-12" "shift-5cm-12 --keypoint-shift 0.05" "thumb-index-12 --variant thumb-index"; do \
 		set -- $$s; out=$$1; shift; \
-		$(VENV)/bin/demodiffusion eval --spread 0 --tasks banana_on_plate --methods kinematic,demodiffusion \
+		$(VENV)/bin/demodiffusion eval --checkpoint $(PRIOR_MIXED) --spread 0 --tasks banana_on_plate --methods kinematic,demodiffusion \
 		--noise-levels 0.2,0.4 --episodes 8 --seeds 2 --seed 31000 --out docs/results/$$out "$$@" || exit 1; done
 	$(call pool,fresh-mixed-12 fresh-mixed-12-2,fresh-mixed-12-pooled.json)
 	$(call pool,fresh-banana-pinch-12 fresh-banana-pinch-12-2,fresh-banana-pinch-12-pooled.json)
-	$(PY) -m bench.grasp_offsets --task banana_on_plate --noise-level 0.2 --open-loop 8 --json \
+	$(PY) -m bench.grasp_offsets --checkpoint $(PRIOR_MIXED) --task banana_on_plate --noise-level 0.2 --open-loop 8 --json \
 		$(call keep,docs/results/grasp-offsets-banana_on_plate-ol8.json)
-	$(PY) -m bench.demo_fidelity --checkpoint demodiffusion_core/data/policy-default.ckpt --json \
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_MIXED) --json \
 		$(call keep,docs/results/demo-fidelity-12.json)
 	$(PY) -m bench.demo_reach --json $(call keep,docs/results/demo-reach-12.json)
 	# The iron_right diagnostic at the paper's 8 actions per re-plan, the bundled prior and the flow one.
-	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
+	$(PY) -m bench.grasp_offsets --checkpoint $(PRIOR_MIXED) --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
 		$(call keep,docs/results/grasp-offsets-iron_right-flow.json)
+	# Amendment 13: refinement's x0 clamp covering the demo's own chunk (the bundled checkpoint since then; the
+	# copy below is the same weights and settings) beside the fixed clamp on fresh sets 251000 and 261000, and
+	# the deviation taken apart (bench.noise_kept) for the priors that have fidelity rows.
+	$(VENV)/bin/demodiffusion policy sampling --checkpoint $(PRIOR_MIXED) --clip-to-chunk on --out $(PRIOR_CLIPTOCHUNK)
+	for s in "251000 fresh-mixed-13 fresh-cliptochunk-13" "261000 fresh-mixed-13-2 fresh-cliptochunk-13-2"; do set -- $$s; \
+		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --checkpoint $(PRIOR_CLIPTOCHUNK) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$3 || exit 1; done
+	$(call pool,fresh-mixed-13 fresh-mixed-13-2,fresh-mixed-13-pooled.json)
+	$(call paired,fresh-cliptochunk-13 fresh-cliptochunk-13-2,fresh-mixed-13 fresh-mixed-13-2,fresh-cliptochunk-13-paired.json,--same-prior)
+	$(PY) -m bench.noise_kept --checkpoint $(PRIOR_MIXED) --checkpoint demodiffusion_core/data/policy-default.ckpt \
+		--checkpoint $(PRIOR_EXPERT) --checkpoint $(PRIOR_READY) --chunks person --json $(call keep,docs/results/noise-kept-person.json)
+	$(PY) -m bench.noise_kept --checkpoint $(PRIOR_MIXED) --checkpoint demodiffusion_core/data/policy-default.ckpt \
+		--checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/noise-kept-expert.json)
+	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-13.json)
+	$(PY) -m bench.demo_fidelity --json $(call keep,docs/results/demo-fidelity-13.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
