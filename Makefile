@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow results clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow results results-13 clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -233,7 +233,7 @@ EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --chec
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW)
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -415,9 +415,12 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	$(PY) -m bench.grasp_offsets --checkpoint $(PRIOR_MIXED) --task iron_right --open-loop 8 --json $(call keep,docs/results/grasp-offsets-iron_right-ol8.json)
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
 		$(call keep,docs/results/grasp-offsets-iron_right-flow.json)
-	# Amendment 13: refinement's x0 clamp covering the demo's own chunk (the bundled checkpoint since then; the
-	# copy below is the same weights and settings) beside the fixed clamp on fresh sets 251000 and 261000, and
-	# the deviation taken apart (bench.noise_kept) for the priors that have fidelity rows.
+
+# Amendment 13, also on its own (about 32 minutes on 2 cores; `make results` runs it as a prerequisite):
+# refinement's x0 clamp covering the demo's own chunk (the bundled checkpoint since then; the copy below is
+# the same weights and settings) beside the fixed clamp on fresh sets 251000 and 261000, and the deviation
+# taken apart (bench.noise_kept) for the priors that have fidelity rows.
+results-13: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(VENV)/bin/demodiffusion policy sampling --checkpoint $(PRIOR_MIXED) --clip-to-chunk on --out $(PRIOR_CLIPTOCHUNK)
 	for s in "251000 fresh-mixed-13 fresh-cliptochunk-13" "261000 fresh-mixed-13-2 fresh-cliptochunk-13-2"; do set -- $$s; \
 		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
