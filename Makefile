@@ -416,7 +416,7 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	$(PY) -m bench.grasp_offsets --task iron_right --open-loop 8 --checkpoint $(PRIOR_FLOW) --json \
 		$(call keep,docs/results/grasp-offsets-iron_right-flow.json)
 
-# Amendment 13, also on its own (about 32 minutes on 2 cores; `make results` runs it as a prerequisite):
+# Amendment 13, also on its own (about 33 minutes on 2 cores; `make results` runs it as a prerequisite):
 # refinement's x0 clamp covering the demo's own chunk (the bundled checkpoint since then; the copy below is
 # the same weights and settings) beside the fixed clamp on fresh sets 251000 and 261000, and the deviation
 # taken apart (bench.noise_kept) for the priors that have fidelity rows.
