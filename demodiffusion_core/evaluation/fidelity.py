@@ -113,26 +113,68 @@ def tcp_after(model: PandaModel, q: np.ndarray, velocities: np.ndarray, dt: floa
     return model.fk(q_end)[:, :3, 3]
 
 
+@dataclass(frozen=True, eq=False)
+class Refinements:
+    """Every chunk of a `FidelityChunks` refined `seeds` times at one noise level.
+
+    Attributes:
+        index: (N,) the chunk each refinement is of (N = chunks x seeds, each chunk's
+            seeds together).
+        refined: (N, H, 8) the refined chunks (DROID actions).
+        noise: (N, H, 8) the standard-normal draw of each, when asked for
+            (`refine_chunks(keep_noise=True)`), else None.
+    """
+
+    index: np.ndarray
+    refined: np.ndarray
+    noise: np.ndarray | None = None
+
+
+def refine_chunks(policy: DiffusionPolicy, chunks: FidelityChunks, noise_level: float, *, seeds: int = 4,
+                  batch: int = 256, seed: int = 0, draws: int = 1, keep_noise: bool = False) -> Refinements:
+    """Refine every chunk `seeds` times at `noise_level` (each the mean of `draws` noise
+    draws, `refine`), batch by batch from one generator seeded with `seed`.
+    keep_noise: draw each batch's eps from that generator here and hand it to `refine`
+    (the same numbers `refine` draws itself; `draws` 1 only), and return it."""
+    if keep_noise and draws != 1:
+        raise ValidationError(f"keep_noise: with draws {draws}, expected draws 1 (one eps per refinement)")
+    generator = torch.Generator().manual_seed(seed)
+    index = np.repeat(np.arange(len(chunks)), seeds)
+    shape = chunks.expert.shape[1:]
+    refined = np.empty((len(index), *shape))
+    noise = np.empty((len(index), *shape)) if keep_noise else None
+    step = max(1, batch // draws)
+    for start in range(0, len(index), step):
+        sel = index[start : start + step]
+        eps = None
+        if noise is not None:
+            eps = torch.randn((len(sel), *shape), generator=generator).double().numpy()
+            noise[start : start + len(sel)] = eps
+        refined[start : start + len(sel)] = refine(policy, chunks.obs[sel], [chunks.prompts[i] for i in sel],
+                                                   chunks.expert[sel], noise_level, generator, chunks.demonstrator,
+                                                   draws=draws, noise=eps)
+    return Refinements(index, refined, noise)
+
+
+def tcp_displacement(model: PandaModel, chunks: FidelityChunks, index: np.ndarray, actions: np.ndarray,
+                     open_loop: int) -> np.ndarray:
+    """(N, 3) metres: the TCP after the first `open_loop` joint velocities of (N, H, 8)
+    `actions`, each integrated from the q of chunk `index[i]`, minus the TCP after that
+    chunk's own (expert) velocities."""
+    n = open_loop
+    reference = tcp_after(model, chunks.q, chunks.expert[:, :n, :GRIPPER], chunks.dt)
+    return tcp_after(model, chunks.q[index], actions[:, :n, :GRIPPER], chunks.dt) - reference[index]
+
+
 def measure_level(policy: DiffusionPolicy, chunks: FidelityChunks, noise_level: float, *, seeds: int = 4,
                   open_loop: int = 8, batch: int = 256, seed: int = 0, model: PandaModel | None = None,
                   draws: int = 1) -> LevelFidelity:
     """Refine every chunk `seeds` times at `noise_level` (each the mean of `draws` noise
     draws, `refine`) and compare with the expert."""
     model = model or PandaModel()
-    generator = torch.Generator().manual_seed(seed)
-    M = len(chunks)
-    idx = np.repeat(np.arange(M), seeds)
-    refined = np.empty((len(idx), *chunks.expert.shape[1:]))
-    step = max(1, batch // draws)
-    for start in range(0, len(idx), step):
-        sel = idx[start : start + step]
-        refined[start : start + len(sel)] = refine(policy, chunks.obs[sel], [chunks.prompts[i] for i in sel],
-                                                   chunks.expert[sel], noise_level, generator, chunks.demonstrator,
-                                                   draws=draws)
-    n = open_loop
-    reference = tcp_after(model, chunks.q, chunks.expert[:, :n, :GRIPPER], chunks.dt)
-    moved = tcp_after(model, chunks.q[idx], refined[:, :n, :GRIPPER], chunks.dt)
-    deviation = 1000.0 * np.linalg.norm(moved - reference[idx], axis=-1)
+    r = refine_chunks(policy, chunks, noise_level, seeds=seeds, batch=batch, seed=seed, draws=draws)
+    idx, refined, n = r.index, r.refined, open_loop
+    deviation = 1000.0 * np.linalg.norm(tcp_displacement(model, chunks, idx, refined, n), axis=-1)
     flips = (refined[:, :n, GRIPPER] >= CLOSE_AT) != (chunks.expert[idx, :n, GRIPPER] >= CLOSE_AT)
     tasks = np.asarray(chunks.tasks)[idx]
     per_task = {t: float(np.median(deviation[tasks == t])) for t in sorted(set(chunks.tasks))}

@@ -34,12 +34,14 @@ from dataclasses import asdict, dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
-import torch
 
 from demodiffusion_core.errors import ValidationError
-from demodiffusion_core.evaluation.fidelity import FidelityChunks, tcp_after
-from demodiffusion_core.policy.policy import GRIPPER, DiffusionPolicy
-from demodiffusion_core.refine import refine
+from demodiffusion_core.evaluation.fidelity import (
+    FidelityChunks,
+    refine_chunks,
+    tcp_displacement,
+)
+from demodiffusion_core.policy.policy import DiffusionPolicy
 from demodiffusion_core.robot.model import PandaModel
 
 #: Levels where a chunk is noised and kept in part (k = 1 does not use it).
@@ -95,9 +97,9 @@ def measure_noise_kept(policy: DiffusionPolicy, chunks: FidelityChunks, noise_le
                        open_loop: int = 8, batch: int = 256, seed: int = 0,
                        model: PandaModel | None = None) -> NoiseKept:
     """Refine every chunk `seeds` times at `noise_level` with explicit draws, and take the
-    TCP displacement apart (module docstring). The draws come from one generator seeded
-    with `seed`, batch by batch as `evaluation.fidelity.measure_level` draws them, so
-    `deviation_mm` equals its median for the same arguments."""
+    TCP displacement apart (module docstring). `evaluation.fidelity.refine_chunks` makes
+    the refinements for both this and `measure_level`, so `deviation_mm` equals that
+    median for the same arguments."""
     sigma = policy.noise_scale(noise_level)
     if not 0.0 < sigma < np.inf:
         raise ValidationError(f"noise_level: {noise_level}, expected 0 < round(S k) < S, where the chunk is noised "
@@ -105,22 +107,11 @@ def measure_noise_kept(policy: DiffusionPolicy, chunks: FidelityChunks, noise_le
     if seeds < 1:
         raise ValidationError(f"seeds: {seeds}, expected at least 1")
     model = model or PandaModel()
-    generator = torch.Generator().manual_seed(seed)
-    M = len(chunks)
-    idx = np.repeat(np.arange(M), seeds)
-    shape = chunks.expert.shape[1:]
-    refined, left_in = np.empty((len(idx), *shape)), np.empty((len(idx), *shape))
-    for start in range(0, len(idx), batch):
-        sel = idx[start : start + batch]
-        eps = torch.randn((len(sel), *shape), generator=generator).double().numpy()
-        a = chunks.expert[sel]
-        refined[start : start + len(sel)] = refine(policy, chunks.obs[sel], [chunks.prompts[i] for i in sel], a,
-                                                   noise_level, None, chunks.demonstrator, noise=eps)
-        left_in[start : start + len(sel)] = policy.denormalize_actions(policy.normalize_actions(a) + sigma * eps)
-    n = open_loop
-    reference = tcp_after(model, chunks.q, chunks.expert[:, :n, :GRIPPER], chunks.dt)[idx]
-    d_r = tcp_after(model, chunks.q[idx], refined[:, :n, :GRIPPER], chunks.dt) - reference
-    d_eps = tcp_after(model, chunks.q[idx], left_in[:, :n, :GRIPPER], chunks.dt) - reference
+    r = refine_chunks(policy, chunks, noise_level, seeds=seeds, batch=batch, seed=seed, keep_noise=True)
+    M, idx = len(chunks), r.index
+    left_in = policy.denormalize_actions(policy.normalize_actions(chunks.expert[idx]) + sigma * r.noise)
+    d_r = tcp_displacement(model, chunks, idx, r.refined, open_loop)
+    d_eps = tcp_displacement(model, chunks, idx, left_in, open_loop)
     beta = kept_fraction(d_r, d_eps)
     pull = d_r.reshape(M, seeds, 3).mean(axis=1)
     draw = d_r - np.repeat(pull, seeds, axis=0)

@@ -58,12 +58,10 @@ def tiny_policy_with_chunks(root: Path):
     """`train_tiny_policy` and the re-plan chunks of its own toy episodes, 8 actions per
     re-plan (`evaluation.fidelity.chunks_from_episodes`): (checkpoint, policy, chunks)."""
     from demodiffusion_core.evaluation.fidelity import chunks_from_episodes
+    from demodiffusion_core.sim.dataset import load_episode
 
     ckpt, policy = train_tiny_policy(root)
-    episodes = []
-    for f in sorted((root / "dataset" / "episodes").glob("*.npz")):
-        with np.load(f) as z:
-            episodes.append({k: z[k] for k in z.files})
+    episodes = [load_episode(f) for f in sorted((root / "dataset" / "episodes").glob("*.npz"))]
     c = policy.config
     return ckpt, policy, chunks_from_episodes(episodes, c.horizon, c.n_obs_steps, 8)
 
