@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow results results-13 clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative results results-13 results-14 clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -211,6 +211,17 @@ levers-flow: install $(PRIOR_FLOW)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_FLOW) --json \
 		$(call keep,docs/results/fidelity-flow.json)
 
+# The observation lever (docs/protocol.md, amendment 14; about 25 minutes on one core): the
+# bundled recipe, the network also fed the target and the goal from the TCP, in the TCP's
+# frame (`--config default-relative`).
+PRIOR_RELATIVE := recordings/policy-relative.ckpt
+$(PRIOR_RELATIVE): | $(STAMP)
+	$(call train_mixed,default-relative)
+
+levers-relative: install $(PRIOR_RELATIVE)
+	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json \
+		$(call keep,docs/results/fidelity-relative.json)
+
 # Every table and figure of the README's Results from the current code, under
 # docs/protocol.md and its amendments 1-12; each results file records the commit it came
 # from. Amendment 12 changed the human's banana grasp: the files of amendments 1-11 were
@@ -233,7 +244,7 @@ EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --chec
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -434,6 +445,22 @@ results-13: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT)
 		--checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/noise-kept-expert.json)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-13.json)
 	$(PY) -m bench.demo_fidelity --json $(call keep,docs/results/demo-fidelity-13.json)
+
+# Amendment 14's block alone: the relative generalist beside the bundled prior on fresh sets 271000 and
+# 281000, then its bench fidelity and demo fidelity, both pools and the paired comparison (about 50 minutes
+# on 2 cores with the prior present; training it first, when absent, adds about 25).
+BUNDLED := demodiffusion_core/data/policy-default.ckpt
+results-14: install $(PRIOR_RELATIVE)
+	for s in "271000 fresh-mixed-14 fresh-relative" "281000 fresh-mixed-14-2 fresh-relative-2"; do set -- $$s; \
+		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$2 || exit 1; \
+		$(EVAL) --checkpoint $(PRIOR_RELATIVE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$3 || exit 1; done
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/fidelity-relative.json)
+	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/demo-fidelity-relative.json)
+	$(call pool,fresh-mixed-14 fresh-mixed-14-2,fresh-mixed-14-pooled.json)
+	$(call pool,fresh-relative fresh-relative-2,fresh-relative-pooled.json)
+	$(call paired,fresh-relative fresh-relative-2,fresh-mixed-14 fresh-mixed-14-2,fresh-relative-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's

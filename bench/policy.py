@@ -42,7 +42,7 @@ def _policy(objective: str) -> DiffusionPolicy:
 
 def _untrained(config: PolicyConfig) -> DiffusionPolicy:
     torch.manual_seed(0)
-    obs = Normalizer(np.zeros(config.obs_dim), np.ones(config.obs_dim))
+    obs = Normalizer(np.zeros(config.network_obs_dim), np.ones(config.network_obs_dim))
     act = Normalizer(np.zeros(config.action_dim), np.ones(config.action_dim))
     return DiffusionPolicy(config, obs, act, {PROMPT: np.ones(384, dtype=np.float32) / np.sqrt(384)}).eval()
 
@@ -60,7 +60,8 @@ def _time(fn, repeats: int) -> float:
 def _inputs(policy: DiffusionPolicy, batch: int) -> tuple[np.ndarray, np.ndarray]:
     c = policy.config
     rng = np.random.default_rng(0)
-    obs = policy.obs_normalizer.denormalize(rng.uniform(-1, 1, (batch, c.n_obs_steps, c.obs_dim)))
+    # The raw observation's columns lead the network's features whatever `obs_features` is.
+    obs = policy.obs_normalizer.denormalize(rng.uniform(-1, 1, (batch, c.n_obs_steps, c.network_obs_dim)))[..., :c.obs_dim]
     init = policy.action_normalizer.denormalize(rng.uniform(-1, 1, (batch, c.horizon, c.action_dim)))
     init[..., 7] = np.clip(init[..., 7], 0, 1)
     return obs, init

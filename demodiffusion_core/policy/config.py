@@ -7,13 +7,15 @@ from typing import Literal
 from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.action_space import REPRESENTATIONS
+from demodiffusion_core.policy.features import NETWORK_OBS_DIMS
 
 Objective = Literal["ddim", "flow"]
 Prediction = Literal["epsilon", "sample"]
 
 #: What a checkpoint written before a field existed was trained with.
 LEGACY_FIELDS = {"action_normalization": "minmax", "prediction": "epsilon", "clip_sample": 1.0,
-                 "action_representation": "velocity", "demonstrator_conditioning": False, "clip_to_chunk": False}
+                 "action_representation": "velocity", "demonstrator_conditioning": False, "clip_to_chunk": False,
+                 "obs_features": "absolute"}
 
 #: Who made a training episode's actions (a dataset folder's manifest says which:
 #: `sim dataset --demonstrator`): "expert", a robot-native controller (the scripted
@@ -42,7 +44,14 @@ class PolicyConfig:
         n_obs_steps: observations the policy is conditioned on (the current one and
             n_obs_steps - 1 before it).
         action_dim: 7 joint velocities + gripper closing.
-        obs_dim: per-step observation vector size (see `policy.features`).
+        obs_dim: per-step observation vector size (see `policy.features`): what a
+            caller passes, whatever `obs_features` feeds the network.
+        obs_features: what the network is fed of each observation
+            (`policy.features.network_features`): "absolute" (the 28 values, the
+            default and every checkpoint written before the field) or "relative"
+            (also the target's and the goal's positions from the TCP, in the TCP's
+            frame: 34 values). The observation normalizer's statistics are those of
+            the network's features.
         action_normalization: how the action range mapped onto [-1, 1] is chosen:
             "minmax", "quantile" (1st..99th percentile) or "std" (mean +- one
             standard deviation); see `policy.normalizer`. "std" by default: it was
@@ -104,6 +113,7 @@ class PolicyConfig:
     n_obs_steps: int = 2
     action_dim: int = 8
     obs_dim: int = 28
+    obs_features: str = "absolute"
     action_normalization: str = "std"
     prediction: str = "epsilon"
     clip_sample: float = 5.0
@@ -141,6 +151,9 @@ class PolicyConfig:
         if self.action_representation not in REPRESENTATIONS:
             raise ValidationError(f"action_representation: {self.action_representation!r}, "
                                   f"expected one of {', '.join(repr(r) for r in REPRESENTATIONS)}")
+        if self.obs_features not in NETWORK_OBS_DIMS:
+            raise ValidationError(f"obs_features: {self.obs_features!r}, "
+                                  f"expected one of {', '.join(repr(k) for k in NETWORK_OBS_DIMS)}")
         check_unit_interval("low_noise_fraction", self.low_noise_fraction)
         if self.low_noise_fraction and self.objective != "ddim":
             raise ValidationError(f"low_noise_fraction: {self.low_noise_fraction!r} applies to DDIM training only "
@@ -156,6 +169,11 @@ class PolicyConfig:
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
         if any(d % self.n_groups for d in self.down_dims):
             raise ValidationError(f"down_dims {self.down_dims} must be multiples of n_groups {self.n_groups}")
+
+    @property
+    def network_obs_dim(self) -> int:
+        """Values per observation step the network is fed (`obs_features`)."""
+        return NETWORK_OBS_DIMS[self.obs_features]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -198,6 +216,9 @@ CONFIGS: dict[str, PolicyConfig] = {
     # half of every batch's timesteps drawn from the lower half of the schedule, where
     # refinement works at k < 0.5 (1.5x the uniform weight there, 0.5x above).
     "default-lownoise": PolicyConfig(name="default-lownoise", low_noise_fraction=0.5),
+    # The observation lever (docs/protocol.md, amendment 14): the default network, also
+    # fed where the target and the goal are from the gripper, in the gripper's frame.
+    "default-relative": PolicyConfig(name="default-relative", obs_features="relative"),
 }
 
 

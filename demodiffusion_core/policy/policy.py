@@ -29,6 +29,7 @@ from demodiffusion_core.checks import check_unit_interval
 from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.action_space import from_model_space, to_model_space
 from demodiffusion_core.policy.config import DEMONSTRATORS, PolicyConfig, demonstrator_index
+from demodiffusion_core.policy.features import network_features
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.schedules import (
     cosine_alphas_cumprod,
@@ -49,7 +50,8 @@ class DiffusionPolicy(nn.Module):
 
     Args:
         config: the policy's configuration.
-        obs_normalizer: (obs_dim,) statistics of the observation features.
+        obs_normalizer: (config.network_obs_dim,) statistics of the network's
+            observation features (`policy.features.network_features`).
         action_normalizer: (8,) statistics of the actions in the network's
             representation (`config.action_representation`: velocities or positions).
         prompt_embeddings: cached sentence embeddings of known prompts (384,).
@@ -71,7 +73,7 @@ class DiffusionPolicy(nn.Module):
         self.text_proj = nn.Linear(EMBED_DIM, config.text_dim)
         self.net = ConditionalUnet1D(
             config.action_dim,
-            config.n_obs_steps * config.obs_dim + config.text_dim,
+            config.n_obs_steps * config.network_obs_dim + config.text_dim,
             config.down_dims,
             config.kernel_size,
             config.n_groups,
@@ -191,7 +193,7 @@ class DiffusionPolicy(nn.Module):
         n = steps_for_noise_level(k, c.inference_steps)
         if n == 0:
             return init_actions.copy()
-        cond = self.condition(torch.from_numpy(self.obs_normalizer.normalize(obs)).float(), self.embed_prompts(prompts, B), who)
+        cond = self.condition(torch.from_numpy(self.normalize_obs(obs)).float(), self.embed_prompts(prompts, B), who)
         a = None if n == c.inference_steps else torch.from_numpy(self.normalize_actions(init_actions)).float()
         x = self._denoise(eps, a, n, cond)
         out = self.denormalize_actions(x.double().numpy())
@@ -207,6 +209,11 @@ class DiffusionPolicy(nn.Module):
         if not np.all(np.isfinite(noise)):
             raise ValidationError("noise: non-finite values, expected finite standard-normal draws")
         return torch.from_numpy(noise).float()
+
+    def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
+        """(..., n_obs_steps, obs_dim) raw observations -> (..., n_obs_steps,
+        network_obs_dim) the network's normalized features (`config.obs_features`)."""
+        return self.obs_normalizer.normalize(network_features(obs, self.config.obs_features))
 
     def normalize_actions(self, actions: np.ndarray) -> np.ndarray:
         """(..., H, 8) raw velocity chunks -> the network's normalized representation

@@ -27,6 +27,7 @@ from demodiffusion_core.policy.action_space import to_model_space
 from demodiffusion_core.policy.checkpoint import save_checkpoint
 from demodiffusion_core.policy.config import DEMONSTRATORS, PolicyConfig
 from demodiffusion_core.policy.data import TrainingWindows, load_windows
+from demodiffusion_core.policy.features import network_features
 from demodiffusion_core.policy.normalizer import Normalizer
 from demodiffusion_core.policy.policy import DiffusionPolicy
 from demodiffusion_core.policy.text import PromptEncoder
@@ -50,7 +51,8 @@ class TrainResult:
 
 def build_policy(config: PolicyConfig, windows: TrainingWindows, encoder: PromptEncoder | None = None) -> DiffusionPolicy:
     """A fresh policy with normalizers fitted on the windows and the prompts embedded."""
-    obs_norm = Normalizer.fit(windows.obs.reshape(-1, windows.obs.shape[-1]))
+    features = network_features(windows.obs, config.obs_features)  # statistics of what the net is fed
+    obs_norm = Normalizer.fit(features.reshape(-1, features.shape[-1]))
     modelled = to_model_space(windows.actions, config.action_representation)  # statistics of what the net models
     act_norm = Normalizer.fit(modelled.reshape(-1, modelled.shape[-1]), config.action_normalization)
     embeddings = (encoder or PromptEncoder()).encode(list(windows.prompts))
@@ -149,7 +151,7 @@ def train(
         generator.set_state(state["generator"])
         losses, step, elapsed_before = list(state["losses"]), state["step"], state["seconds"]
 
-    obs = torch.from_numpy(policy.obs_normalizer.normalize(windows.obs)).float()
+    obs = torch.from_numpy(policy.normalize_obs(windows.obs)).float()
     actions = torch.from_numpy(policy.normalize_actions(windows.actions)).float()
     text = torch.from_numpy(np.stack([policy.prompt_embeddings[p] for p in windows.prompts]))
     prompt_index = torch.from_numpy(windows.prompt_index).long()
