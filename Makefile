@@ -458,6 +458,10 @@ results-14: install $(PRIOR_RELATIVE)
 		--out docs/results/$$3 || exit 1; done
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/fidelity-relative.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/demo-fidelity-relative.json)
+	$(PY) -m bench.noise_kept --checkpoint $(BUNDLED) --checkpoint $(PRIOR_RELATIVE) --chunks person --json \
+		$(call keep,docs/results/noise-kept-relative-person.json)
+	$(PY) -m bench.noise_kept --checkpoint $(BUNDLED) --checkpoint $(PRIOR_RELATIVE) --json \
+		$(call keep,docs/results/noise-kept-relative-expert.json)
 	$(call pool,fresh-mixed-14 fresh-mixed-14-2,fresh-mixed-14-pooled.json)
 	$(call pool,fresh-relative fresh-relative-2,fresh-relative-pooled.json)
 	$(call paired,fresh-relative fresh-relative-2,fresh-mixed-14 fresh-mixed-14-2,fresh-relative-paired.json)
