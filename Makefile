@@ -218,6 +218,11 @@ PRIOR_RELATIVE := recordings/policy-relative.ckpt
 $(PRIOR_RELATIVE): | $(STAMP)
 	$(call train_mixed,default-relative)
 
+# Its control (amendment 14's addendum): the bundled recipe itself retrained on today's datasets.
+PRIOR_RETRAINED := recordings/policy-default-retrained.ckpt
+$(PRIOR_RETRAINED): | $(STAMP)
+	$(call train_mixed,default)
+
 levers-relative: install $(PRIOR_RELATIVE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json \
 		$(call keep,docs/results/fidelity-relative.json)
@@ -447,16 +452,20 @@ results-13: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(PY) -m bench.demo_fidelity --json $(call keep,docs/results/demo-fidelity-13.json)
 
 # Amendment 14's block alone: the relative generalist beside the bundled prior on fresh sets 271000 and
-# 281000, then its bench fidelity and demo fidelity, both pools and the paired comparison (about 50 minutes
+# 281000 with its control (the bundled recipe retrained on today's data), then bench fidelity and demo fidelity, both pools and the paired comparison (about 50 minutes
 # on 2 cores with the prior present; training it first, when absent, adds about 25).
 BUNDLED := demodiffusion_core/data/policy-default.ckpt
-results-14: install $(PRIOR_RELATIVE)
-	for s in "271000 fresh-mixed-14 fresh-relative" "281000 fresh-mixed-14-2 fresh-relative-2"; do set -- $$s; \
+results-14: install $(PRIOR_RELATIVE) $(PRIOR_RETRAINED)
+	for s in "271000 fresh-mixed-14 fresh-relative fresh-retrained" "281000 fresh-mixed-14-2 fresh-relative-2 fresh-retrained-2"; do \
+		set -- $$s; \
 		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
 		--out docs/results/$$2 || exit 1; \
 		$(EVAL) --checkpoint $(PRIOR_RELATIVE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
-		--out docs/results/$$3 || exit 1; done
+		--out docs/results/$$3 || exit 1; \
+		$(EVAL) --checkpoint $(PRIOR_RETRAINED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--out docs/results/$$4 || exit 1; done
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/fidelity-relative.json)
+	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RETRAINED) --json $(call keep,docs/results/fidelity-retrained.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/demo-fidelity-relative.json)
 	$(PY) -m bench.noise_kept --checkpoint $(BUNDLED) --checkpoint $(PRIOR_RELATIVE) --chunks person --json \
 		$(call keep,docs/results/noise-kept-relative-person.json)
@@ -465,6 +474,9 @@ results-14: install $(PRIOR_RELATIVE)
 	$(call pool,fresh-mixed-14 fresh-mixed-14-2,fresh-mixed-14-pooled.json)
 	$(call pool,fresh-relative fresh-relative-2,fresh-relative-pooled.json)
 	$(call paired,fresh-relative fresh-relative-2,fresh-mixed-14 fresh-mixed-14-2,fresh-relative-paired.json)
+	$(call pool,fresh-retrained fresh-retrained-2,fresh-retrained-pooled.json)
+	$(call paired,fresh-relative fresh-relative-2,fresh-retrained fresh-retrained-2,fresh-relative-vs-retrained.json)
+	$(call paired,fresh-retrained fresh-retrained-2,fresh-mixed-14 fresh-mixed-14-2,fresh-retrained-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
