@@ -451,9 +451,10 @@ results-13: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(VENV)/bin/demodiffusion bench fidelity --json $(call keep,docs/results/fidelity-13.json)
 	$(PY) -m bench.demo_fidelity --json $(call keep,docs/results/demo-fidelity-13.json)
 
-# Amendment 14's block alone: the relative generalist beside the bundled prior on fresh sets 271000 and
-# 281000 with its control (the bundled recipe retrained on today's data), then bench fidelity and demo fidelity, both pools and the paired comparison (about 50 minutes
-# on 2 cores with the prior present; training it first, when absent, adds about 25).
+# Amendment 14's block alone: the relative generalist and its control (the bundled recipe retrained on
+# today's datasets, the addendum) beside the bundled prior on fresh sets 271000 and 281000, then bench
+# fidelity, demo fidelity, noise_kept, the pools and the paired comparisons (about 70 minutes on 2 cores
+# with both priors present; training them first, when absent, adds about 50).
 BUNDLED := demodiffusion_core/data/policy-default.ckpt
 results-14: install $(PRIOR_RELATIVE) $(PRIOR_RETRAINED)
 	for s in "271000 fresh-mixed-14 fresh-relative fresh-retrained" "281000 fresh-mixed-14-2 fresh-relative-2 fresh-retrained-2"; do \
