@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative results results-13 results-14 clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds results results-13 results-14 clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -83,12 +83,13 @@ policy: install
 		--out demodiffusion_core/data/policy-default.ckpt --threads 1 --loss-plot docs/policy-loss.png --resume
 
 # `$(call train_mixed,CONFIG)`: the bundled recipe's two datasets (made first where absent)
-# trained with --config CONFIG into the target's file, resumably, on one thread.
+# trained with --config CONFIG (and any more `train` flags given as FLAGS: `$(call
+# train_mixed,CONFIG,FLAGS)`) into the target's file, resumably, on one thread.
 define train_mixed
 	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
 	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
 		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
-	$(VENV)/bin/demodiffusion train --config $(1) --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume
+	$(VENV)/bin/demodiffusion train --config $(1) --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume $(2)
 endef
 
 # The demonstrator lever (docs/protocol.md, amendment 5; not bundled): the bundled recipe on
@@ -222,6 +223,14 @@ $(PRIOR_RELATIVE): | $(STAMP)
 PRIOR_RETRAINED := recordings/policy-default-retrained.ckpt
 $(PRIOR_RETRAINED): | $(STAMP)
 	$(call train_mixed,default)
+
+# Two more trainings of the control's recipe on the same data, only the training seed changed
+# (docs/protocol.md, amendment 15: how far a retraining moves the results; about 40 minutes on
+# 2 cores, side by side with -j2).
+PRIOR_RETRAINED_SEEDS := recordings/policy-default-retrained-seed1.ckpt recordings/policy-default-retrained-seed2.ckpt
+$(PRIOR_RETRAINED_SEEDS): recordings/policy-default-retrained-seed%.ckpt: | $(STAMP)
+	$(call train_mixed,default,--seed $*)
+policy-retrained-seeds: $(PRIOR_RETRAINED_SEEDS)
 
 levers-relative: install $(PRIOR_RELATIVE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json \

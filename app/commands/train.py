@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from app.output import emit
+from demodiffusion_core.errors import ValidationError
 from demodiffusion_core.policy.config import CONFIGS, get_config
 
 
@@ -18,6 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(e.g. the expert's and the person's datasets of the skill family)")
     p.add_argument("--out", required=True, type=Path, help="checkpoint to write")
     p.add_argument("--steps", type=int, help="override the config's number of training steps")
+    p.add_argument("--seed", type=int, help="override the config's training seed (initial weights, batch order "
+                   "and noise; 0 by default): several trainings of one recipe tell a lever from a retraining")
     p.add_argument("--init", type=Path, metavar="CKPT", help="fine-tune this checkpoint (its network, normalizers "
                    "and prompts) on --data instead of training from scratch; --config gives the training budget")
     p.add_argument("--resume", action="store_true", help="continue from <out>.state if present")
@@ -59,6 +62,10 @@ def run_train(args: argparse.Namespace) -> int:
     config = get_config(args.config)
     if args.steps is not None:
         config = config.with_(train_steps=args.steps)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise ValidationError(f"--seed: {args.seed}, expected an integer >= 0")
+        config = config.with_(seed=args.seed)
     bar = tqdm(total=config.train_steps, desc=f"train {config.name}", unit="step", file=sys.stderr)
 
     def progress(step: int, loss: float) -> None:

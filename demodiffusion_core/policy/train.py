@@ -103,6 +103,22 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> N
             pe.mul_(decay).add_(pm, alpha=1 - decay)
 
 
+def _check_resumable(state: dict, state_path: Path, config: PolicyConfig, dataset_hash: str) -> None:
+    """Refuse to continue a training state written for another config or dataset (a
+    state from before these fields were recorded is taken as it is)."""
+    recorded = state.get("config")
+    if recorded is not None:
+        wanted = config.to_dict()
+        differ = [f"{k} {recorded.get(k)!r} (this run: {v!r})" for k, v in wanted.items() if recorded.get(k) != v]
+        if differ:
+            raise ValidationError(f"resume: {state_path} was written by a training with {', '.join(differ)}; "
+                                  "expected the same config, seed and budget. Delete it, or drop --resume, "
+                                  "or write to another --out")
+    if state.get("dataset_hash") not in (None, dataset_hash):
+        raise ValidationError(f"resume: {state_path} was written on datasets with hash {state['dataset_hash'][:8]}..., "
+                              f"these have {dataset_hash[:8]}...; expected the same data")
+
+
 def train(
     config: PolicyConfig,
     data_dir: str | os.PathLike | Sequence[str | os.PathLike],
@@ -144,6 +160,7 @@ def train(
     elapsed_before = 0.0
     if resume and state_path.is_file():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
+        _check_resumable(state, state_path, config, windows.dataset_hash)
         policy.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
         optimizer.load_state_dict(state["optimizer"])
@@ -179,7 +196,8 @@ def train(
             seconds = elapsed_before + time.perf_counter() - start_time
             snapshot = {"model": policy.state_dict(), "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
                         "scheduler": scheduler.state_dict(), "generator": generator.get_state(), "losses": losses,
-                        "step": step, "seconds": seconds}
+                        "step": step, "seconds": seconds, "config": config.to_dict(),
+                        "dataset_hash": windows.dataset_hash}
             atomic_write(state_path, lambda f: torch.save(snapshot, f))
     seconds = elapsed_before + time.perf_counter() - start_time
     who = np.bincount(demonstrator.numpy(), minlength=len(DEMONSTRATORS))
