@@ -39,6 +39,13 @@ the commits each run recorded (`make results` reproducibility, README "Results")
 draws pooled summaries (the JSON that --pool prints) of priors run on the same scenes side
 by side, per task (`evaluation.eval_plots.plot_pooled_priors`).
 
+`python -m bench.compare_results --spread POOLED.json POOLED.json [...] [--labels A,B,...]`:
+pooled summaries (--pool's JSON) of several trainings of one recipe on the same scenes
+(e.g. `train --seed`; docs/protocol.md, amendment 15): for the rule, each k, the base policy
+and the rule's margin over kinematic, each training's success, their mean, sample standard
+deviation and range (percentage points), and the rule's k per task of each training; the
+trainings' kinematic outcomes must agree (`spread`).
+
 `python -m bench.compare_results --transitions-plot PNG POOLED.json [--title T]`: draws one
 pooled summary's rescued and lost scenes per task, for each k and the rule
 (`evaluation.eval_plots.plot_transitions`).
@@ -186,6 +193,37 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     return result
 
 
+def spread(pooled: dict[str, dict]) -> dict:
+    """How far trainings of one recipe spread: `pooled` maps a label to its pooled
+    summary (`pool`'s dict), all on the same scenes. Per read (the rule, each k both
+    ran, the base policy, the rule minus kinematic), each training's value and the
+    mean, sample standard deviation (n - 1) and range over them, in percentage points;
+    `rule_k` per task of each. Raises ValueError if fewer than two are given or their
+    kinematic per-task success differs (not the same scenes)."""
+    if len(pooled) < 2:
+        raise ValueError(f"--spread needs the pooled summaries of two or more trainings, got {len(pooled)}")
+    first = next(iter(pooled.values()))
+    for label, p in pooled.items():
+        if p["kinematic"]["per_task"] != first["kinematic"]["per_task"]:
+            raise ValueError(f"{label}: its kinematic per-task success differs from the first's; expected "
+                             "trainings run on the same scenes")
+    levels = sorted(set.intersection(*(set(p["demodiffusion"]) for p in pooled.values())), key=float)
+    reads = {"demodiffusion_rule": lambda p: p["demodiffusion_rule"]["success_rate"],
+             **{f"demodiffusion_{k}": (lambda p, k=k: p["demodiffusion"][k]["success_rate"]) for k in levels},
+             "policy": lambda p: p["policy"]["success_rate"],
+             "demodiffusion_rule_minus_kinematic": lambda p: p["demodiffusion_rule_minus_kinematic"]["difference"]}
+    out: dict = {"trainings": list(pooled), "kinematic": 100 * first["kinematic"]["success_rate"],
+                 "episodes_per_task": first["episodes_per_task"]}
+    for name, read in reads.items():
+        values = [100 * read(p) for p in pooled.values()]
+        mean = sum(values) / len(values)
+        sd = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
+        out[name] = {"points": dict(zip(pooled, values)), "mean": mean, "sd": sd, "range": max(values) - min(values)}
+    out["rule_k"] = {label: p["rule_k"] for label, p in pooled.items()}
+    out["rule_k_differs"] = sorted(t for t in first["rule_k"] if len({p["rule_k"][t] for p in pooled.values()}) > 1)
+    return out
+
+
 def identical(run_a: Path, run_b: Path) -> dict:
     """Whether two runs of one eval command agree episode by episode (see the module docstring)."""
     def rows(run: Path) -> dict[tuple, tuple]:
@@ -235,16 +273,25 @@ def main() -> None:
                    "same scenes: draw them side by side per task")
     p.add_argument("--transitions-plot", type=Path, metavar="PNG", help="RUNS is one pooled summary (--pool's JSON): "
                    "draw per task the scenes DemoDiffusion rescued and lost against kinematic retargeting")
-    p.add_argument("--labels", help="with --plot: comma-separated names of the priors (default: the file names)")
+    p.add_argument("--spread", action="store_true", help="RUNS are pooled summaries (--pool's JSON) of several "
+                   "trainings of one recipe on the same scenes: how far their results spread")
+    p.add_argument("--labels", help="with --plot or --spread: comma-separated names of the priors (default: the file "
+                   "names)")
     p.add_argument("--title", default="", help="with --plot: the figure's title")
     args = p.parse_args()
-    if args.plot:
-        from demodiffusion_core.evaluation.eval_plots import plot_pooled_priors
-
+    if args.plot or args.spread:
         labels = args.labels.split(",") if args.labels else [r.stem for r in args.runs]
         if len(labels) != len(args.runs):
             p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
         pooled = {label: json.loads(r.read_text()) for label, r in zip(labels, args.runs)}
+        if args.spread:
+            try:
+                print(json.dumps(spread(pooled) | {"code_version": code_version()}, indent=1))
+            except ValueError as exc:
+                p.error(str(exc))
+            return
+        from demodiffusion_core.evaluation.eval_plots import plot_pooled_priors
+
         print(plot_pooled_priors(pooled, args.plot, title=args.title))
         return
     if args.transitions_plot:

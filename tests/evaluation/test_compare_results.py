@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.compare_results import compare, compare_pooled, identical, open_loop, outcomes, pool
+from bench.compare_results import compare, compare_pooled, identical, open_loop, outcomes, pool, spread
 
 FIELDS = ["task", "method", "noise_level", "seed_group", "eval_seed", "success", "steps", "seconds", "error"]
 
@@ -69,6 +69,44 @@ def test_pool_reads_the_rule_on_the_pooled_policy(tmp_path: Path) -> None:
         "rescued": 2, "lost": 0, "scenes": 4, "per_task": {"t": {"rescued": 2, "lost": 0}, "u": {"rescued": 0, "lost": 0}}}
     assert r["demodiffusion_0.4_versus_kinematic"]["per_task"]["u"] == {"rescued": 0, "lost": 2}
     assert r["demodiffusion_0.2_versus_kinematic"]["rescued"] == 0
+
+
+def test_spread_of_trainings_on_the_same_scenes(tmp_path: Path) -> None:
+    """Three "trainings" on the same two scenes per task: their reads, mean, sample SD
+    (numpy's, ddof 1) and range in points, and which tasks' rule k differ."""
+    import numpy as np
+
+    def summary(name: str, policy_t: bool, refined: tuple[bool, bool, bool, bool]) -> dict:
+        rows = [("t", "kinematic", 0.0, s, True) for s in (1, 2)] + [("u", "kinematic", 0.0, s, False) for s in (1, 2)]
+        rows += [("t", "policy", 1.0, 1, policy_t), ("t", "policy", 1.0, 2, False),
+                 ("u", "policy", 1.0, 1, False), ("u", "policy", 1.0, 2, False)]
+        for k, (a, b) in ((0.2, refined[:2]), (0.4, refined[2:])):
+            rows += [("t", "demodiffusion", k, 1, a), ("t", "demodiffusion", k, 2, True),
+                     ("u", "demodiffusion", k, 1, b), ("u", "demodiffusion", k, 2, False)]
+        return pool([_run(tmp_path / name, {"t": 0.2, "u": 0.2}, rows)])
+
+    pooled = {"s0": summary("s0", False, (True, True, True, False)),
+              "s1": summary("s1", True, (True, False, False, False)),
+              "s2": summary("s2", False, (False, False, True, True))}
+    r = spread(pooled)
+    assert r["trainings"] == ["s0", "s1", "s2"] and r["kinematic"] == pytest.approx(50.0)
+    # s1's base policy succeeds once on t, so its rule takes k = 0.4 there.
+    assert r["rule_k"]["s1"] == {"t": 0.4, "u": 0.2} and r["rule_k_differs"] == ["t"]
+    rule = [100 * pooled[s]["demodiffusion_rule"]["success_rate"] for s in ("s0", "s1", "s2")]
+    assert rule == pytest.approx([75.0, 25.0, 25.0])
+    assert r["demodiffusion_rule"]["points"] == pytest.approx(dict(zip(["s0", "s1", "s2"], rule)))
+    assert r["demodiffusion_rule"]["mean"] == pytest.approx(np.mean(rule))
+    assert r["demodiffusion_rule"]["sd"] == pytest.approx(np.std(rule, ddof=1))
+    assert r["demodiffusion_rule"]["range"] == pytest.approx(50.0)
+    assert r["policy"]["points"] == pytest.approx({"s0": 0.0, "s1": 25.0, "s2": 0.0})
+    assert set(r) >= {"demodiffusion_0.2", "demodiffusion_0.4", "demodiffusion_rule_minus_kinematic"}
+    assert r["demodiffusion_rule_minus_kinematic"]["points"]["s0"] == pytest.approx(25.0)
+    with pytest.raises(ValueError, match="two or more"):
+        spread({"s0": pooled["s0"]})
+    other = json.loads(json.dumps(pooled["s2"]))
+    other["kinematic"]["per_task"]["u"] = 0.5
+    with pytest.raises(ValueError, match="other: its kinematic per-task success differs"):
+        spread({"s0": pooled["s0"], "other": other})
 
 
 def test_pooled_priors_plot_draws_each_priors_pooled_rates(tmp_path: Path) -> None:
