@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds results results-13 results-14 clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds results results-13 results-14 results-15 clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -487,6 +487,31 @@ results-14: install $(PRIOR_RELATIVE) $(PRIOR_RETRAINED)
 	$(call pool,fresh-retrained fresh-retrained-2,fresh-retrained-pooled.json)
 	$(call paired,fresh-relative fresh-relative-2,fresh-retrained fresh-retrained-2,fresh-relative-vs-retrained.json)
 	$(call paired,fresh-retrained fresh-retrained-2,fresh-mixed-14 fresh-mixed-14-2,fresh-retrained-paired.json)
+
+# Amendment 15's block alone: two more trainings of the control's recipe on the same data (training seeds
+# 1 and 2) on amendment 14's scenes, bench fidelity, the pools, the paired comparisons between the three
+# trainings (seeds 0, 1, 2) and their spread (about 45 minutes on 2 cores with the priors and amendment 14's
+# control runs present; training the two priors first, when absent, adds about 35 with -j2).
+results-15: install $(PRIOR_RETRAINED_SEEDS)
+	for s in "271000 -seed1 -seed2" "281000 -seed1-2 -seed2-2"; do set -- $$s; \
+		$(EVAL) --checkpoint recordings/policy-default-retrained-seed1.ckpt --methods kinematic,policy,demodiffusion \
+		--noise-levels 0.2,0.4 --seed $$1 --out docs/results/fresh-retrained$$2 || exit 1; \
+		$(EVAL) --checkpoint recordings/policy-default-retrained-seed2.ckpt --methods kinematic,policy,demodiffusion \
+		--noise-levels 0.2,0.4 --seed $$1 --out docs/results/fresh-retrained$$3 || exit 1; done
+	for n in 1 2; do $(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-default-retrained-seed$$n.ckpt \
+		--json $(call keep,docs/results/fidelity-retrained-seed$$n.json) || exit 1; done
+	$(call pool,fresh-retrained-seed1 fresh-retrained-seed1-2,fresh-retrained-seed1-pooled.json)
+	$(call pool,fresh-retrained-seed2 fresh-retrained-seed2-2,fresh-retrained-seed2-pooled.json)
+	$(call paired,fresh-retrained-seed1 fresh-retrained-seed1-2,fresh-retrained fresh-retrained-2,fresh-retrained-seed1-vs-seed0.json)
+	$(call paired,fresh-retrained-seed2 fresh-retrained-seed2-2,fresh-retrained fresh-retrained-2,fresh-retrained-seed2-vs-seed0.json)
+	$(call paired,fresh-retrained-seed2 fresh-retrained-seed2-2,fresh-retrained-seed1 fresh-retrained-seed1-2,fresh-retrained-seed2-vs-seed1.json)
+	$(PY) -m bench.compare_results --spread docs/results/fresh-retrained-pooled.json \
+		docs/results/fresh-retrained-seed1-pooled.json docs/results/fresh-retrained-seed2-pooled.json \
+		--labels seed0,seed1,seed2 $(call keep,docs/results/retrained-spread.json)
+	$(PY) -m bench.compare_results --plot docs/results/retrained-seeds.png docs/results/fresh-mixed-14-pooled.json \
+		docs/results/fresh-retrained-pooled.json docs/results/fresh-retrained-seed1-pooled.json \
+		docs/results/fresh-retrained-seed2-pooled.json --labels "bundled,retrained seed 0,seed 1,seed 2" \
+		--title "One recipe, four trainings (amendment 15; 32 scenes per task)"
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
