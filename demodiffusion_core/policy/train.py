@@ -137,7 +137,9 @@ def train(
         data_dir: a folder written by `demodiffusion sim dataset`, or several
             (`policy.data.dataset_files`: trained on together).
         out: checkpoint path.
-        resume: continue from `<out>.state` if it exists.
+        resume: continue from `<out>.state` if it exists (refused with a
+            ValidationError if that state was written for another config, seed,
+            budget or dataset).
         checkpoint_every: steps between training-state saves.
         progress: called as progress(step, loss) after every step.
         encoder: prompt encoder (shared across calls in tests).
