@@ -512,6 +512,11 @@ results-15: install $(PRIOR_RETRAINED_SEEDS)
 		docs/results/fresh-retrained-pooled.json docs/results/fresh-retrained-seed1-pooled.json \
 		docs/results/fresh-retrained-seed2-pooled.json --labels "bundled,retrained seed 0,seed 1,seed 2" \
 		--title "One recipe, four trainings (amendment 15; 32 scenes per task)"
+	$(PY) -m bench.compare_results --spread-plot docs/results/retrained-spread.png docs/results/fresh-mixed-14-pooled.json \
+		docs/results/fresh-retrained-pooled.json docs/results/fresh-retrained-seed1-pooled.json \
+		docs/results/fresh-retrained-seed2-pooled.json docs/results/fresh-relative-pooled.json \
+		--labels "bundled (recorded data),retrained seed 0,retrained seed 1,retrained seed 2,relative (seed 0)" \
+		--title "One recipe, four trainings, and the relative lever (271000 + 281000, 32 scenes per task)"
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's

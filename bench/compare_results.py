@@ -37,7 +37,9 @@ the commits each run recorded (`make results` reproducibility, README "Results")
 
 `python -m bench.compare_results --plot PNG POOLED.json [POOLED.json ...] [--labels A,B] [--title T]`:
 draws pooled summaries (the JSON that --pool prints) of priors run on the same scenes side
-by side, per task (`evaluation.eval_plots.plot_pooled_priors`).
+by side, per task (`evaluation.eval_plots.plot_pooled_priors`). `--spread-plot PNG` instead draws each prior's
+average per read (base policy, each k, the rule) with its 95 % interval, beside kinematic
+retargeting's band (`evaluation.eval_plots.plot_spread`).
 
 `python -m bench.compare_results --spread POOLED.json POOLED.json [...] [--labels A,B,...]`:
 pooled summaries (--pool's JSON) of several trainings of one recipe on the same scenes
@@ -273,13 +275,16 @@ def main() -> None:
                    "same scenes: draw them side by side per task")
     p.add_argument("--transitions-plot", type=Path, metavar="PNG", help="RUNS is one pooled summary (--pool's JSON): "
                    "draw per task the scenes DemoDiffusion rescued and lost against kinematic retargeting")
+    p.add_argument("--spread-plot", type=Path, metavar="PNG", help="RUNS are pooled summaries (--pool's JSON) of "
+                   "priors on the same scenes: draw each one's average success per read (base policy, each k, the rule) "
+                   "with its 95 %% interval, beside kinematic retargeting's")
     p.add_argument("--spread", action="store_true", help="RUNS are pooled summaries (--pool's JSON) of several "
                    "trainings of one recipe on the same scenes: how far their results spread")
-    p.add_argument("--labels", help="with --plot or --spread: comma-separated names of the priors (default: the file "
+    p.add_argument("--labels", help="with --plot, --spread or --spread-plot: comma-separated names of the priors (default: the file "
                    "names)")
     p.add_argument("--title", default="", help="with --plot: the figure's title")
     args = p.parse_args()
-    if args.plot or args.spread:
+    if args.plot or args.spread or args.spread_plot:
         labels = args.labels.split(",") if args.labels else [r.stem for r in args.runs]
         if len(labels) != len(args.runs):
             p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
@@ -289,6 +294,11 @@ def main() -> None:
                 print(json.dumps(spread(pooled) | {"code_version": code_version()}, indent=1))
             except ValueError as exc:
                 p.error(str(exc))
+            return
+        if args.spread_plot:
+            from demodiffusion_core.evaluation.eval_plots import plot_spread
+
+            print(plot_spread(pooled, args.spread_plot, title=args.title))
             return
         from demodiffusion_core.evaluation.eval_plots import plot_pooled_priors
 

@@ -51,6 +51,10 @@ def plot_success_vs_noise(rows: list[dict], path: str | os.PathLike, title: str 
     return _save_png(fig, path)
 
 
+#: Colours of the priors' marks: matplotlib's cycle without its grey (C7), which is kinematic's.
+PRIOR_COLOURS: tuple[str, ...] = tuple(f"C{i}" for i in range(10) if i != 7)
+
+
 #: The bars `plot_pooled_priors` draws per prior: (summary key, label).
 POOLED_BARS: tuple[tuple[str, str], ...] = (("policy", "base policy"), ("demodiffusion_rule", "DemoDiffusion (paper's k)"))
 
@@ -95,13 +99,71 @@ def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: 
     fig, ax = plt.subplots(figsize=(11, 4.5), dpi=100)
     for i, (label, v) in enumerate(values.items()):
         pos = x - 0.4 + (i + 0.5) * width
-        ax.bar(pos, v, width, label=label, color="0.55" if label == "kinematic" else f"C{i - 1}")
+        colour = "0.55" if label == "kinematic" else PRIOR_COLOURS[(i - 1) % len(PRIOR_COLOURS)]
+        ax.bar(pos, v, width, label=label, color=colour)
         lo, hi = (100 * np.asarray(cis[label]))
         ax.errorbar(pos[-1], v[-1], yerr=[[v[-1] - lo], [hi - v[-1]]], color="k", capsize=3, lw=1)
     ax.axvline(len(tasks) - 0.5, color="0.3", lw=1)
     ax.set_xticks(x, tasks + ["average"], rotation=20, ha="right", fontsize=8)
     ax.set_ylim(0, 105), ax.set_ylabel("success (%)")
     ax.set_title(title or "success per task, pooled scenes")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    return _save_png(fig, path)
+
+
+def spread_reads(pooled: dict) -> list[tuple[str, str]]:
+    """The reads `plot_spread` draws, as (label, summary key path): the base policy, each
+    DemoDiffusion k in increasing order, then the paper's rule."""
+    levels = sorted(pooled["demodiffusion"], key=float)
+    return ([("base policy", "policy")] + [(f"k = {k}", f"demodiffusion/{k}") for k in levels]
+            + [("paper's rule", "demodiffusion_rule")])
+
+
+def spread_points(pooled: dict[str, dict]) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """read label -> prior -> (success, 95 % low, high) in %, averaged over tasks, for the
+    reads of `spread_reads` that every prior has (`pooled`: prior -> --pool summary)."""
+    first = next(iter(pooled.values()))
+    out: dict[str, dict[str, tuple[float, float, float]]] = {}
+    for label, path in spread_reads(first):
+        points = {}
+        for name, p in pooled.items():
+            node = p
+            for key in path.split("/"):
+                node = node.get(key) if isinstance(node, dict) else None
+            if node is not None:
+                points[name] = (100 * node["success_rate"], 100 * node["ci95"][0], 100 * node["ci95"][1])
+        if len(points) == len(pooled):
+            out[label] = points
+    return out
+
+
+def plot_spread(pooled: dict[str, dict], path: str | os.PathLike, title: str = "") -> Path:
+    """Average success (%) of each prior per read (base policy, each k, the paper's rule)
+    as a dot with its 95 % bootstrap interval, beside kinematic retargeting's (a band: the
+    first prior's; every prior ran the same scenes). For telling several trainings of one
+    recipe apart (docs/protocol.md, amendment 15). `pooled`: prior -> --pool summary."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not pooled:
+        raise ValueError("pooled: no prior given, expected at least one pooled summary")
+    points = spread_points(pooled)
+    kin = next(iter(pooled.values()))["kinematic"]
+    fig, ax = plt.subplots(figsize=(10, 4.5), dpi=100)
+    ax.axhspan(100 * kin["ci95"][0], 100 * kin["ci95"][1], color="0.85", zorder=0)
+    ax.axhline(100 * kin["success_rate"], color="0.45", lw=1.5, label="kinematic retargeting (95 % band)")
+    width = 0.7 / len(pooled)
+    for j, name in enumerate(pooled):
+        xs = np.arange(len(points)) - 0.35 + (j + 0.5) * width
+        v = np.array([points[r][name] for r in points])
+        ax.errorbar(xs, v[:, 0], yerr=[v[:, 0] - v[:, 1], v[:, 2] - v[:, 0]], fmt="o", ms=6, capsize=3,
+                    color=PRIOR_COLOURS[j % len(PRIOR_COLOURS)], label=name)
+    ax.set_xticks(np.arange(len(points)), list(points))
+    ax.set_ylim(0, max(60.0, 5 + max(p[2] for r in points.values() for p in r.values())))
+    ax.set_ylabel("success, average over tasks (%)")
+    ax.set_title(title or "success per read, pooled scenes")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     return _save_png(fig, path)
 

@@ -109,6 +109,28 @@ def test_spread_of_trainings_on_the_same_scenes(tmp_path: Path) -> None:
         spread({"s0": pooled["s0"], "other": other})
 
 
+def test_spread_plot_draws_each_priors_average_per_read(tmp_path: Path) -> None:
+    from demodiffusion_core.evaluation.eval_plots import PRIOR_COLOURS, plot_spread, spread_points
+
+    rows = [("t", "kinematic", 0.0, 1, True), ("t", "policy", 1.0, 1, False), ("t", "demodiffusion", 0.2, 1, True),
+            ("u", "kinematic", 0.0, 1, False), ("u", "policy", 1.0, 1, True), ("u", "demodiffusion", 0.2, 1, False),
+            ("u", "demodiffusion", 0.4, 1, True), ("t", "demodiffusion", 0.4, 1, False)]
+    a = pool([_run(tmp_path / "a", {"t": 0.2, "u": 0.4}, rows)])
+    b = json.loads(json.dumps(a))
+    b["demodiffusion_rule"].update(success_rate=0.25, ci95=[0.0, 0.5])
+    points = spread_points({"A": a, "B": b})
+    assert list(points) == ["base policy", "k = 0.2", "k = 0.4", "paper's rule"]
+    assert points["base policy"]["A"][0] == pytest.approx(50.0) and points["k = 0.2"]["B"][0] == pytest.approx(50.0)
+    assert points["paper's rule"]["A"][0] == pytest.approx(100.0) and points["paper's rule"]["B"][0] == pytest.approx(25.0)
+    del b["demodiffusion"]["0.4"]
+    assert "k = 0.4" not in spread_points({"A": a, "B": b})  # only the reads every prior has
+    assert "C7" not in PRIOR_COLOURS  # kinematic's grey is never a prior's
+    path = plot_spread({"A": a, "B": b}, tmp_path / "s.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="no prior"):
+        plot_spread({}, tmp_path / "none.png")
+
+
 def test_pooled_priors_plot_draws_each_priors_pooled_rates(tmp_path: Path) -> None:
     """The bars are the pooled per-task rates (%) and their average, kinematic once."""
     from demodiffusion_core.evaluation.eval_plots import plot_pooled_priors, pooled_bar_values
