@@ -258,7 +258,7 @@ EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --chec
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14 results-15
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
