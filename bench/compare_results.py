@@ -280,14 +280,16 @@ def main() -> None:
                    "with its 95 %% interval, beside kinematic retargeting's")
     p.add_argument("--spread", action="store_true", help="RUNS are pooled summaries (--pool's JSON) of several "
                    "trainings of one recipe on the same scenes: how far their results spread")
-    p.add_argument("--labels", help="with --plot, --spread or --spread-plot: comma-separated names of the priors (default: the file "
-                   "names)")
-    p.add_argument("--title", default="", help="with --plot: the figure's title")
+    p.add_argument("--labels", help="with --plot, --spread or --spread-plot: comma-separated names of the priors "
+                   "(default: the file names)")
+    p.add_argument("--title", default="", help="with --plot, --spread-plot or --transitions-plot: the figure's title")
     args = p.parse_args()
     if args.plot or args.spread or args.spread_plot:
         labels = args.labels.split(",") if args.labels else [r.stem for r in args.runs]
         if len(labels) != len(args.runs):
             p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
+        if len(set(labels)) != len(labels):
+            p.error(f"--labels: {','.join(labels)} names a prior twice; expected one name per pooled file")
         pooled = {label: json.loads(r.read_text()) for label, r in zip(labels, args.runs)}
         if args.spread:
             try:
