@@ -493,11 +493,9 @@ results-14: install $(PRIOR_RELATIVE) $(PRIOR_RETRAINED)
 # trainings (seeds 0, 1, 2) and their spread (about 45 minutes on 2 cores with the priors and amendment 14's
 # control runs present; training the two priors first, when absent, adds about 35 with -j2).
 results-15: install $(PRIOR_RETRAINED_SEEDS)
-	for s in "271000 -seed1 -seed2" "281000 -seed1-2 -seed2-2"; do set -- $$s; \
-		$(EVAL) --checkpoint recordings/policy-default-retrained-seed1.ckpt --methods kinematic,policy,demodiffusion \
-		--noise-levels 0.2,0.4 --seed $$1 --out docs/results/fresh-retrained$$2 || exit 1; \
-		$(EVAL) --checkpoint recordings/policy-default-retrained-seed2.ckpt --methods kinematic,policy,demodiffusion \
-		--noise-levels 0.2,0.4 --seed $$1 --out docs/results/fresh-retrained$$3 || exit 1; done
+	for s in 271000: 281000:-2; do for n in 1 2; do \
+		$(EVAL) --checkpoint recordings/policy-default-retrained-seed$$n.ckpt --methods kinematic,policy,demodiffusion \
+		--noise-levels 0.2,0.4 --seed $${s%%:*} --out docs/results/fresh-retrained-seed$$n$${s#*:} || exit 1; done; done
 	for n in 1 2; do $(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-default-retrained-seed$$n.ckpt \
 		--json $(call keep,docs/results/fidelity-retrained-seed$$n.json) || exit 1; done
 	$(call pool,fresh-retrained-seed1 fresh-retrained-seed1-2,fresh-retrained-seed1-pooled.json)

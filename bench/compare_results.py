@@ -59,6 +59,7 @@ import csv
 import json
 from pathlib import Path
 
+from demodiffusion_core.evaluation.eval_plots import spread_points
 from demodiffusion_core.evaluation.rule import paper_rule_k
 from demodiffusion_core.evaluation.stats import bootstrap_average, bootstrap_difference
 from demodiffusion_core.version import code_version
@@ -209,18 +210,15 @@ def spread(pooled: dict[str, dict]) -> dict:
         if p["kinematic"]["per_task"] != first["kinematic"]["per_task"]:
             raise ValueError(f"{label}: its kinematic per-task success differs from the first's; expected "
                              "trainings run on the same scenes")
-    levels = sorted(set.intersection(*(set(p["demodiffusion"]) for p in pooled.values())), key=float)
-    reads = {"demodiffusion_rule": lambda p: p["demodiffusion_rule"]["success_rate"],
-             **{f"demodiffusion_{k}": (lambda p, k=k: p["demodiffusion"][k]["success_rate"]) for k in levels},
-             "policy": lambda p: p["policy"]["success_rate"],
-             "demodiffusion_rule_minus_kinematic": lambda p: p["demodiffusion_rule_minus_kinematic"]["difference"]}
+    values = {name: [v for v, _, _ in by_prior.values()] for name, (_, by_prior) in spread_points(pooled).items()}
+    values["demodiffusion_rule_minus_kinematic"] = [100 * p["demodiffusion_rule_minus_kinematic"]["difference"]
+                                                    for p in pooled.values()]
     out: dict = {"trainings": list(pooled), "kinematic": 100 * first["kinematic"]["success_rate"],
                  "episodes_per_task": first["episodes_per_task"]}
-    for name, read in reads.items():
-        values = [100 * read(p) for p in pooled.values()]
-        mean = sum(values) / len(values)
-        sd = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
-        out[name] = {"points": dict(zip(pooled, values)), "mean": mean, "sd": sd, "range": max(values) - min(values)}
+    for name, v in values.items():
+        mean = sum(v) / len(v)
+        sd = (sum((x - mean) ** 2 for x in v) / (len(v) - 1)) ** 0.5
+        out[name] = {"points": dict(zip(pooled, v)), "mean": mean, "sd": sd, "range": max(v) - min(v)}
     out["rule_k"] = {label: p["rule_k"] for label, p in pooled.items()}
     out["rule_k_differs"] = sorted(t for t in first["rule_k"] if len({p["rule_k"][t] for p in pooled.values()}) > 1)
     return out

@@ -111,29 +111,31 @@ def plot_pooled_priors(pooled: dict[str, dict], path: str | os.PathLike, title: 
     return _save_png(fig, path)
 
 
-def spread_reads(pooled: dict) -> list[tuple[str, str]]:
-    """The reads `plot_spread` draws, as (label, summary key path): the base policy, each
-    DemoDiffusion k in increasing order, then the paper's rule."""
+def spread_reads(pooled: dict) -> list[tuple[str, str, str]]:
+    """The success reads of a pooled summary that `plot_spread` draws and
+    `bench.compare_results.spread` tabulates, as (name, label, key path): the base policy,
+    each DemoDiffusion k in increasing order, then the paper's rule."""
     levels = sorted(pooled["demodiffusion"], key=float)
-    return ([("base policy", "policy")] + [(f"k = {k}", f"demodiffusion/{k}") for k in levels]
-            + [("paper's rule", "demodiffusion_rule")])
+    return ([("policy", "base policy", "policy")]
+            + [(f"demodiffusion_{k}", f"k = {k}", f"demodiffusion/{k}") for k in levels]
+            + [("demodiffusion_rule", "paper's rule", "demodiffusion_rule")])
 
 
-def spread_points(pooled: dict[str, dict]) -> dict[str, dict[str, tuple[float, float, float]]]:
-    """read label -> prior -> (success, 95 % low, high) in %, averaged over tasks, for the
-    reads of `spread_reads` that every prior has (`pooled`: prior -> --pool summary)."""
+def spread_points(pooled: dict[str, dict]) -> dict[str, tuple[str, dict[str, tuple[float, float, float]]]]:
+    """read name -> (label, prior -> (success, 95 % low, high) in %, averaged over tasks),
+    for the reads of `spread_reads` that every prior has (`pooled`: prior -> --pool summary)."""
     first = next(iter(pooled.values()))
-    out: dict[str, dict[str, tuple[float, float, float]]] = {}
-    for label, path in spread_reads(first):
+    out: dict[str, tuple[str, dict[str, tuple[float, float, float]]]] = {}
+    for name, label, path in spread_reads(first):
         points = {}
-        for name, p in pooled.items():
+        for prior, p in pooled.items():
             node = p
             for key in path.split("/"):
                 node = node.get(key) if isinstance(node, dict) else None
             if node is not None:
-                points[name] = (100 * node["success_rate"], 100 * node["ci95"][0], 100 * node["ci95"][1])
+                points[prior] = (100 * node["success_rate"], 100 * node["ci95"][0], 100 * node["ci95"][1])
         if len(points) == len(pooled):
-            out[label] = points
+            out[name] = (label, points)
     return out
 
 
@@ -157,11 +159,11 @@ def plot_spread(pooled: dict[str, dict], path: str | os.PathLike, title: str = "
     width = 0.7 / len(pooled)
     for j, name in enumerate(pooled):
         xs = np.arange(len(points)) - 0.35 + (j + 0.5) * width
-        v = np.array([points[r][name] for r in points])
+        v = np.array([by_prior[name] for _, by_prior in points.values()])
         ax.errorbar(xs, v[:, 0], yerr=[v[:, 0] - v[:, 1], v[:, 2] - v[:, 0]], fmt="o", ms=6, capsize=3,
                     color=PRIOR_COLOURS[j % len(PRIOR_COLOURS)], label=name)
-    ax.set_xticks(np.arange(len(points)), list(points))
-    ax.set_ylim(0, max(60.0, 5 + max(p[2] for r in points.values() for p in r.values())))
+    ax.set_xticks(np.arange(len(points)), [label for label, _ in points.values()])
+    ax.set_ylim(0, max(60.0, 5 + max(p[2] for _, by_prior in points.values() for p in by_prior.values())))
     ax.set_ylabel("success, average over tasks (%)")
     ax.set_title(title or "success per read, pooled scenes")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))

@@ -119,11 +119,13 @@ def test_spread_plot_draws_each_priors_average_per_read(tmp_path: Path) -> None:
     b = json.loads(json.dumps(a))
     b["demodiffusion_rule"].update(success_rate=0.25, ci95=[0.0, 0.5])
     points = spread_points({"A": a, "B": b})
-    assert list(points) == ["base policy", "k = 0.2", "k = 0.4", "paper's rule"]
-    assert points["base policy"]["A"][0] == pytest.approx(50.0) and points["k = 0.2"]["B"][0] == pytest.approx(50.0)
-    assert points["paper's rule"]["A"][0] == pytest.approx(100.0) and points["paper's rule"]["B"][0] == pytest.approx(25.0)
+    assert [label for label, _ in points.values()] == ["base policy", "k = 0.2", "k = 0.4", "paper's rule"]
+    by_label = {label: by_prior for label, by_prior in points.values()}
+    assert by_label["base policy"]["A"][0] == pytest.approx(50.0) and by_label["k = 0.2"]["B"][0] == pytest.approx(50.0)
+    assert by_label["paper's rule"]["A"][0] == pytest.approx(100.0) and by_label["paper's rule"]["B"][0] == pytest.approx(25.0)
+    assert list(points) == ["policy", "demodiffusion_0.2", "demodiffusion_0.4", "demodiffusion_rule"]  # spread's names
     del b["demodiffusion"]["0.4"]
-    assert "k = 0.4" not in spread_points({"A": a, "B": b})  # only the reads every prior has
+    assert "demodiffusion_0.4" not in spread_points({"A": a, "B": b})  # only the reads every prior has
     assert "C7" not in PRIOR_COLOURS  # kinematic's grey is never a prior's
     path = plot_spread({"A": a, "B": b}, tmp_path / "s.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
