@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds results results-13 results-14 results-15 clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds policy-personfamily results results-13 results-14 results-15 results-16 clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -75,10 +75,17 @@ bench: install
 # carry the recipe, so data of an earlier recipe is never reused.
 DATASET := recordings/sim-dataset-start
 PERSON_DATASET := recordings/sim-dataset-family-person
-policy: install
-	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+# `$(datasets)`: both datasets, each made where absent; `$(person_dataset)`: the person's alone.
+define person_dataset
 	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
 		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+endef
+define datasets
+	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
+	$(person_dataset)
+endef
+policy: install
+	$(datasets)
 	$(VENV)/bin/demodiffusion train --config default --data $(DATASET) $(PERSON_DATASET) \
 		--out demodiffusion_core/data/policy-default.ckpt --threads 1 --loss-plot docs/policy-loss.png --resume
 
@@ -86,9 +93,7 @@ policy: install
 # trained with --config CONFIG (and any more `train` flags given as FLAGS: `$(call
 # train_mixed,CONFIG,FLAGS)`) into the target's file, resumably, on one thread.
 define train_mixed
-	test -f $(DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --episodes 2000 --seed 0 --out $(DATASET)
-	test -f $(PERSON_DATASET)/manifest.json || $(VENV)/bin/demodiffusion sim dataset --demonstrator person \
-		--episodes 2000 --seed 0 --out $(PERSON_DATASET)
+	$(datasets)
 	$(VENV)/bin/demodiffusion train --config $(1) --data $(DATASET) $(PERSON_DATASET) --out $@ --threads 1 --resume $(2)
 endef
 
@@ -232,6 +237,15 @@ $(PRIOR_RETRAINED_SEEDS): recordings/policy-default-retrained-seed%.ckpt: | $(ST
 	$(call train_mixed,default,--seed $*)
 policy-retrained-seeds: $(PRIOR_RETRAINED_SEEDS)
 
+# The people-only generalist (docs/protocol.md, amendment 16; not bundled): the bundled recipe trained on the
+# person-like human's family dataset alone, no scripted expert, twice (training seeds 0 and 1; about 35
+# minutes on 2 cores, side by side with -j2).
+PRIOR_PERSONFAMILY := recordings/policy-personfamily-seed0.ckpt recordings/policy-personfamily-seed1.ckpt
+$(PRIOR_PERSONFAMILY): recordings/policy-personfamily-seed%.ckpt: | $(STAMP)
+	$(person_dataset)
+	$(VENV)/bin/demodiffusion train --config default --data $(PERSON_DATASET) --out $@ --threads 1 --resume --seed $*
+policy-personfamily: $(PRIOR_PERSONFAMILY)
+
 levers-relative: install $(PRIOR_RELATIVE)
 	OMP_NUM_THREADS=1 $(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json \
 		$(call keep,docs/results/fidelity-relative.json)
@@ -258,7 +272,7 @@ EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --chec
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14 results-15
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14 results-15 results-16
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -492,10 +506,14 @@ results-14: install $(PRIOR_RELATIVE) $(PRIOR_RETRAINED)
 # 1 and 2) on amendment 14's scenes, bench fidelity, the pools, the paired comparisons between the three
 # trainings (seeds 0, 1, 2) and their spread (about 45 minutes on 2 cores with the priors and amendment 14's
 # control runs present; training the two priors first, when absent, adds about 35 with -j2).
+# `$(call eval_trainings,PRIOR,SEEDS,RUN)`: every method at k 0.2 and 0.4 on amendment 14's two scene sets for
+# each training seed n in SEEDS of recordings/PRIORn.ckpt, into docs/results/RUNn (271000) and RUNn-2 (281000),
+# in the order 271000 for every seed, then 281000.
+eval_trainings = for s in 271000: 281000:-2; do for n in $(2); do \
+		$(EVAL) --checkpoint recordings/$(1)$$n.ckpt --methods kinematic,policy,demodiffusion \
+		--noise-levels 0.2,0.4 --seed $${s%%:*} --out docs/results/$(3)$$n$${s\#*:} || exit 1; done; done
 results-15: install $(PRIOR_RETRAINED_SEEDS)
-	for s in 271000: 281000:-2; do for n in 1 2; do \
-		$(EVAL) --checkpoint recordings/policy-default-retrained-seed$$n.ckpt --methods kinematic,policy,demodiffusion \
-		--noise-levels 0.2,0.4 --seed $${s%%:*} --out docs/results/fresh-retrained-seed$$n$${s#*:} || exit 1; done; done
+	$(call eval_trainings,policy-default-retrained-seed,1 2,fresh-retrained-seed)
 	for n in 1 2; do $(VENV)/bin/demodiffusion bench fidelity --checkpoint recordings/policy-default-retrained-seed$$n.ckpt \
 		--json $(call keep,docs/results/fidelity-retrained-seed$$n.json) || exit 1; done
 	$(call pool,fresh-retrained-seed1 fresh-retrained-seed1-2,fresh-retrained-seed1-pooled.json)
@@ -515,6 +533,33 @@ results-15: install $(PRIOR_RETRAINED_SEEDS)
 		docs/results/fresh-retrained-seed2-pooled.json docs/results/fresh-relative-pooled.json \
 		--labels "bundled (recorded data),retrained seed 0,retrained seed 1,retrained seed 2,relative (seed 0)" \
 		--title "One recipe, four trainings, and the relative lever (271000 + 281000, 32 scenes per task)"
+
+# Amendment 16's block alone: the people-only generalist, two trainings (seeds 0 and 1), on amendment 14's
+# scenes; bench fidelity and demo fidelity of both, noise_kept on the person's chunks, the pools, the paired
+# comparisons (each training against the bundled recipe's control, seed 1 against seed 0) and the figure
+# (about 55 minutes on 2 cores with the priors and amendment 15's runs present; training the two priors
+# first, when absent, adds about 35 with -j2).
+PF := recordings/policy-personfamily-seed
+PFR := fresh-personfamily-seed
+results-16: install $(PRIOR_PERSONFAMILY)
+	$(call eval_trainings,policy-personfamily-seed,0 1,fresh-personfamily-seed)
+	for n in 0 1; do \
+		$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PF)$$n.ckpt \
+		--json $(call keep,docs/results/fidelity-personfamily-seed$$n.json) || exit 1; \
+		$(PY) -m bench.demo_fidelity --checkpoint $(PF)$$n.ckpt \
+		--json $(call keep,docs/results/demo-fidelity-personfamily-seed$$n.json) || exit 1; done
+	$(PY) -m bench.noise_kept --checkpoint $(BUNDLED) --checkpoint $(PF)0.ckpt --checkpoint $(PF)1.ckpt --chunks person \
+		--json $(call keep,docs/results/noise-kept-personfamily-person.json)
+	for n in 0 1; do \
+		$(call pool,$(PFR)$$n $(PFR)$$n-2,$(PFR)$$n-pooled.json) || exit 1; \
+		$(call paired,$(PFR)$$n $(PFR)$$n-2,fresh-retrained fresh-retrained-2,$(PFR)$$n-vs-retrained.json) || exit 1; done
+	$(call paired,$(PFR)1 $(PFR)1-2,$(PFR)0 $(PFR)0-2,$(PFR)1-vs-seed0.json)
+	$(PY) -m bench.compare_results --spread-plot docs/results/personfamily-spread.png docs/results/fresh-mixed-14-pooled.json \
+		docs/results/fresh-retrained-pooled.json docs/results/fresh-retrained-seed1-pooled.json \
+		docs/results/fresh-retrained-seed2-pooled.json docs/results/fresh-personfamily-seed0-pooled.json \
+		docs/results/fresh-personfamily-seed1-pooled.json \
+		--labels "bundled (recorded data),retrained seed 0,retrained seed 1,retrained seed 2,people-only seed 0,people-only seed 1" \
+		--title "The people-only generalist against the bundled recipe (271000 + 281000, 32 scenes per task)"
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
