@@ -48,6 +48,10 @@ and the rule's margin over kinematic, each training's success, their mean, sampl
 deviation and range (percentage points), and the rule's k per task of each training; the
 trainings' kinematic outcomes must agree (`spread`).
 
+With `--versus POOLED.json [...] [--versus-labels ...]`, the trainings of a second recipe on
+the same scenes: each recipe's spread, and per read the difference of their means with
+Student's 95 % interval over trainings (`recipe_difference`; docs/protocol.md, amendment 16).
+
 `python -m bench.compare_results --transitions-plot PNG POOLED.json [--title T]`: draws one
 pooled summary's rescued and lost scenes per task, for each k and the rule
 (`evaluation.eval_plots.plot_transitions`).
@@ -224,6 +228,37 @@ def spread(pooled: dict[str, dict]) -> dict:
     return out
 
 
+def recipe_difference(pooled_a: dict[str, dict], pooled_b: dict[str, dict]) -> dict:
+    """Recipe A against recipe B, each given as the pooled summaries (`pool`'s dict) of two or
+    more of its trainings, all on the same scenes (docs/protocol.md, amendment 16). Per read
+    that both have (`spread`'s: the rule, each k, the base policy, the rule minus kinematic):
+    each recipe's mean over its trainings and the difference A - B in percentage points,
+    with Student's two-sample 95 % interval over trainings (the two recipes' pooled sample
+    standard deviation, n_A + n_B - 2 degrees of freedom). The scenes are the same for every
+    training, so the interval is over trainings on these scenes, not over scenes. Raises
+    ValueError if a recipe has fewer than two trainings, a label is in both, or the
+    trainings' kinematic outcomes differ."""
+    from scipy.stats import t as student_t
+
+    if set(pooled_a) & set(pooled_b):
+        raise ValueError(f"{', '.join(sorted(set(pooled_a) & set(pooled_b)))}: a training named in both recipes; "
+                         "expected each training in one recipe")
+    spread(pooled_a | pooled_b)  # same scenes for every training, or ValueError
+    sa, sb = spread(pooled_a), spread(pooled_b)
+    na, nb = len(pooled_a), len(pooled_b)
+    df = na + nb - 2
+    quantile = float(student_t.ppf(0.975, df))
+    out: dict = {"a": sa, "b": sb, "df": df}
+    reads = [r for r in sa if r in sb and isinstance(sa[r], dict) and set(sa[r]) == {"points", "mean", "sd", "range"}]
+    for read in reads:
+        sd = (((na - 1) * sa[read]["sd"] ** 2 + (nb - 1) * sb[read]["sd"] ** 2) / df) ** 0.5
+        half = quantile * sd * (1 / na + 1 / nb) ** 0.5
+        d = sa[read]["mean"] - sb[read]["mean"]
+        out[f"{read}_difference"] = {"a_mean": sa[read]["mean"], "b_mean": sb[read]["mean"], "difference": d,
+                                     "ci95": [d - half, d + half], "pooled_sd": sd}
+    return out
+
+
 def identical(run_a: Path, run_b: Path) -> dict:
     """Whether two runs of one eval command agree episode by episode (see the module docstring)."""
     def rows(run: Path) -> dict[tuple, tuple]:
@@ -259,6 +294,17 @@ def compare(run_a: Path, run_b: Path) -> dict:
     return result
 
 
+def labelled(p: argparse.ArgumentParser, flag: str, labels: str | None, files: list[Path]) -> dict[str, dict]:
+    """label -> pooled summary read from each file; the labels from `flag`'s comma-separated
+    names or the file names; exits with a message if they do not name each file once."""
+    names = labels.split(",") if labels else [f.stem for f in files]
+    if len(names) != len(files):
+        p.error(f"{flag}: {len(names)} names for {len(files)} pooled files")
+    if len(set(names)) != len(names):
+        p.error(f"{flag}: {','.join(names)} names a prior twice; expected one name per pooled file")
+    return {name: json.loads(f.read_text()) for name, f in zip(names, files)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path, nargs="+", help="RUN_A RUN_B, or with --pool one or more runs")
@@ -280,18 +326,24 @@ def main() -> None:
                    "trainings of one recipe on the same scenes: how far their results spread")
     p.add_argument("--labels", help="with --plot, --spread or --spread-plot: comma-separated names of the priors "
                    "(default: the file names)")
+    p.add_argument("--versus", type=Path, nargs="+", metavar="POOLED",
+                   help="with --spread: pooled summaries of another recipe's trainings on the same scenes; "
+                   "adds the difference of the two recipes' means with a 95 %% t interval over trainings")
+    p.add_argument("--versus-labels", help="with --versus: comma-separated names of its trainings "
+                   "(default: the file names)")
     p.add_argument("--title", default="", help="with --plot, --spread-plot or --transitions-plot: the figure's title")
     args = p.parse_args()
+    if (args.versus or args.versus_labels) and not args.spread:
+        p.error("--versus and --versus-labels need --spread")
+    if args.versus_labels and not args.versus:
+        p.error("--versus-labels needs --versus")
     if args.plot or args.spread or args.spread_plot:
-        labels = args.labels.split(",") if args.labels else [r.stem for r in args.runs]
-        if len(labels) != len(args.runs):
-            p.error(f"--labels: {len(labels)} names for {len(args.runs)} pooled files")
-        if len(set(labels)) != len(labels):
-            p.error(f"--labels: {','.join(labels)} names a prior twice; expected one name per pooled file")
-        pooled = {label: json.loads(r.read_text()) for label, r in zip(labels, args.runs)}
+        pooled = labelled(p, "--labels", args.labels, args.runs)
         if args.spread:
             try:
-                print(json.dumps(spread(pooled) | {"code_version": code_version()}, indent=1))
+                result = (recipe_difference(pooled, labelled(p, "--versus-labels", args.versus_labels, args.versus))
+                          if args.versus else spread(pooled))
+                print(json.dumps(result | {"code_version": code_version()}, indent=1))
             except ValueError as exc:
                 p.error(str(exc))
             return

@@ -71,23 +71,27 @@ def test_pool_reads_the_rule_on_the_pooled_policy(tmp_path: Path) -> None:
     assert r["demodiffusion_0.2_versus_kinematic"]["rescued"] == 0
 
 
+def _training(tmp_path: Path, name: str, policy_t: bool, refined: tuple[bool, bool, bool, bool]) -> dict:
+    """One hand-built "training" pooled on the same two scenes per task (t, u): kinematic
+    succeeds on t only; the base policy once on t if `policy_t`; `refined` gives scene 1's
+    DemoDiffusion outcomes (t, u at k = 0.2, then at 0.4); scene 2 is fixed."""
+    rows = [("t", "kinematic", 0.0, s, True) for s in (1, 2)] + [("u", "kinematic", 0.0, s, False) for s in (1, 2)]
+    rows += [("t", "policy", 1.0, 1, policy_t), ("t", "policy", 1.0, 2, False),
+             ("u", "policy", 1.0, 1, False), ("u", "policy", 1.0, 2, False)]
+    for k, (a, b) in ((0.2, refined[:2]), (0.4, refined[2:])):
+        rows += [("t", "demodiffusion", k, 1, a), ("t", "demodiffusion", k, 2, True),
+                 ("u", "demodiffusion", k, 1, b), ("u", "demodiffusion", k, 2, False)]
+    return pool([_run(tmp_path / name, {"t": 0.2, "u": 0.2}, rows)])
+
+
 def test_spread_of_trainings_on_the_same_scenes(tmp_path: Path) -> None:
     """Three "trainings" on the same two scenes per task: their reads, mean, sample SD
     (numpy's, ddof 1) and range in points, and which tasks' rule k differ."""
     import numpy as np
 
-    def summary(name: str, policy_t: bool, refined: tuple[bool, bool, bool, bool]) -> dict:
-        rows = [("t", "kinematic", 0.0, s, True) for s in (1, 2)] + [("u", "kinematic", 0.0, s, False) for s in (1, 2)]
-        rows += [("t", "policy", 1.0, 1, policy_t), ("t", "policy", 1.0, 2, False),
-                 ("u", "policy", 1.0, 1, False), ("u", "policy", 1.0, 2, False)]
-        for k, (a, b) in ((0.2, refined[:2]), (0.4, refined[2:])):
-            rows += [("t", "demodiffusion", k, 1, a), ("t", "demodiffusion", k, 2, True),
-                     ("u", "demodiffusion", k, 1, b), ("u", "demodiffusion", k, 2, False)]
-        return pool([_run(tmp_path / name, {"t": 0.2, "u": 0.2}, rows)])
-
-    pooled = {"s0": summary("s0", False, (True, True, True, False)),
-              "s1": summary("s1", True, (True, False, False, False)),
-              "s2": summary("s2", False, (False, False, True, True))}
+    pooled = {"s0": _training(tmp_path, "s0", False, (True, True, True, False)),
+              "s1": _training(tmp_path, "s1", True, (True, False, False, False)),
+              "s2": _training(tmp_path, "s2", False, (False, False, True, True))}
     r = spread(pooled)
     assert r["trainings"] == ["s0", "s1", "s2"] and r["kinematic"] == pytest.approx(50.0)
     # s1's base policy succeeds once on t, so its rule takes k = 0.4 there.
@@ -107,6 +111,45 @@ def test_spread_of_trainings_on_the_same_scenes(tmp_path: Path) -> None:
     other["kinematic"]["per_task"]["u"] = 0.5
     with pytest.raises(ValueError, match="other: its kinematic per-task success differs"):
         spread({"s0": pooled["s0"], "other": other})
+
+
+@pytest.mark.filterwarnings("ignore:Precision loss occurred:RuntimeWarning")  # scipy, on a side with SD 0
+def test_recipe_difference_is_students_interval_over_trainings(tmp_path: Path) -> None:
+    """Two recipes' trainings on the same scenes: the difference of their means per read
+    and its 95 % interval, against scipy's two-sample t test (equal variances)."""
+    import numpy as np
+    from scipy.stats import ttest_ind
+
+    from bench.compare_results import recipe_difference
+
+    a = {"a0": _training(tmp_path, "a0", False, (True, True, True, True)),
+         "a1": _training(tmp_path, "a1", False, (True, False, True, True))}
+    b = {"b0": _training(tmp_path, "b0", False, (True, True, True, False)),
+         "b1": _training(tmp_path, "b1", True, (True, False, False, False)),
+         "b2": _training(tmp_path, "b2", False, (False, False, True, True))}
+    r = recipe_difference(a, b)
+    assert r["df"] == 3 and r["a"]["trainings"] == ["a0", "a1"] and r["b"]["trainings"] == ["b0", "b1", "b2"]
+    checked = 0
+    for read in ("demodiffusion_rule", "demodiffusion_0.2", "demodiffusion_0.4", "policy",
+                 "demodiffusion_rule_minus_kinematic"):
+        va, vb = (list(side[read]["points"].values()) for side in (r["a"], r["b"]))
+        got = r[f"{read}_difference"]
+        assert got["difference"] == pytest.approx(np.mean(va) - np.mean(vb))
+        if np.std(va) + np.std(vb) > 0:
+            ci = ttest_ind(va, vb, equal_var=True).confidence_interval(0.95)
+            assert got["ci95"] == pytest.approx([ci.low, ci.high])
+            checked += 1
+    assert checked >= 3
+    # a's rule is 75 and 50 %, b's 75, 25 and 25 % (the spread test's).
+    assert r["demodiffusion_rule_difference"]["difference"] == pytest.approx(100 * (0.625 - 5 / 12))
+    with pytest.raises(ValueError, match="a0: a training named in both"):
+        recipe_difference(a, {"a0": b["b0"], "b1": b["b1"]})
+    with pytest.raises(ValueError, match="two or more"):
+        recipe_difference(a, {"b0": b["b0"]})
+    other = json.loads(json.dumps(b["b2"]))
+    other["kinematic"]["per_task"]["u"] = 0.5
+    with pytest.raises(ValueError, match="its kinematic per-task success differs"):
+        recipe_difference(a, {"b0": b["b0"], "b2": other})
 
 
 def test_spread_plot_draws_each_priors_average_per_read(tmp_path: Path) -> None:
