@@ -554,6 +554,11 @@ results-16: install $(PRIOR_PERSONFAMILY)
 		$(call pool,$(PFR)$$n $(PFR)$$n-2,$(PFR)$$n-pooled.json) || exit 1; \
 		$(call paired,$(PFR)$$n $(PFR)$$n-2,fresh-retrained fresh-retrained-2,$(PFR)$$n-vs-retrained.json) || exit 1; done
 	$(call paired,$(PFR)1 $(PFR)1-2,$(PFR)0 $(PFR)0-2,$(PFR)1-vs-seed0.json)
+	$(PY) -m bench.compare_results --spread docs/results/$(PFR)0-pooled.json docs/results/$(PFR)1-pooled.json \
+		--labels people-only-seed0,people-only-seed1 --versus docs/results/fresh-retrained-pooled.json \
+		docs/results/fresh-retrained-seed1-pooled.json docs/results/fresh-retrained-seed2-pooled.json \
+		--versus-labels bundled-recipe-seed0,bundled-recipe-seed1,bundled-recipe-seed2 \
+		$(call keep,docs/results/personfamily-vs-bundled-recipe.json)
 	$(PY) -m bench.compare_results --spread-plot docs/results/personfamily-spread.png docs/results/fresh-mixed-14-pooled.json \
 		docs/results/fresh-retrained-pooled.json docs/results/fresh-retrained-seed1-pooled.json \
 		docs/results/fresh-retrained-seed2-pooled.json docs/results/fresh-personfamily-seed0-pooled.json \
