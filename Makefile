@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds policy-personfamily results results-13 results-14 results-15 results-16 clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds policy-personfamily results results-13 results-14 results-15 results-16 results-16-confirm clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -565,6 +565,20 @@ results-16: install $(PRIOR_PERSONFAMILY)
 		docs/results/fresh-personfamily-seed1-pooled.json \
 		--labels "bundled (recorded data),retrained seed 0,retrained seed 1,retrained seed 2,people-only seed 0,people-only seed 1" \
 		--title "The people-only generalist against the bundled recipe (271000 + 281000, 32 scenes per task)"
+
+# Amendment 16's confirmation, fixed before any of its results: run only if the people-only recipe's mean rule
+# on 271000 + 281000 is above kinematic retargeting's there. People-only seed 0 and the bundled prior on the
+# fresh sets 291000 and 301000, pooled and paired (about 40 minutes on 2 cores).
+PFC := fresh-personfamily-confirm
+results-16-confirm: install $(PF)0.ckpt
+	for s in 291000: 301000:-2; do \
+		$(EVAL) --checkpoint $(PF)0.ckpt --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $${s%%:*} \
+		--out docs/results/$(PFC)$${s#*:} || exit 1; \
+		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $${s%%:*} \
+		--out docs/results/fresh-mixed-16$${s#*:} || exit 1; done
+	$(call pool,$(PFC) $(PFC)-2,$(PFC)-pooled.json)
+	$(call pool,fresh-mixed-16 fresh-mixed-16-2,fresh-mixed-16-pooled.json)
+	$(call paired,$(PFC) $(PFC)-2,fresh-mixed-16 fresh-mixed-16-2,$(PFC)-paired.json)
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
