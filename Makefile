@@ -238,7 +238,7 @@ $(PRIOR_RETRAINED_SEEDS): recordings/policy-default-retrained-seed%.ckpt: | $(ST
 policy-retrained-seeds: $(PRIOR_RETRAINED_SEEDS)
 
 # The people-only generalist (docs/protocol.md, amendment 16; not bundled): the bundled recipe trained on the
-# person-like human's family dataset alone, no scripted expert, twice (training seeds 0 and 1; about 35
+# person-like human's family dataset alone, no scripted expert, twice (training seeds 0 and 1; about 40
 # minutes on 2 cores, side by side with -j2).
 PRIOR_PERSONFAMILY := recordings/policy-personfamily-seed0.ckpt recordings/policy-personfamily-seed1.ckpt
 $(PRIOR_PERSONFAMILY): recordings/policy-personfamily-seed%.ckpt: | $(STAMP)
@@ -537,8 +537,8 @@ results-15: install $(PRIOR_RETRAINED_SEEDS)
 # Amendment 16's block alone: the people-only generalist, two trainings (seeds 0 and 1), on amendment 14's
 # scenes; bench fidelity and demo fidelity of both, noise_kept on the person's chunks, the pools, the paired
 # comparisons (each training against the bundled recipe's control, seed 1 against seed 0) and the figure
-# (about 55 minutes on 2 cores with the priors and amendment 15's runs present; training the two priors
-# first, when absent, adds about 35 with -j2).
+# (about 45 minutes on 2 cores with the priors and amendment 15's runs present; training the two priors
+# first, when absent, adds about 40 with -j2).
 PF := recordings/policy-personfamily-seed
 PFR := fresh-personfamily-seed
 results-16: install $(PRIOR_PERSONFAMILY)
