@@ -200,13 +200,11 @@ def compare_pooled(runs_a: list[Path], runs_b: list[Path], same_prior: bool = Fa
     return result
 
 
-def spread(pooled: dict[str, dict]) -> dict:
-    """How far trainings of one recipe spread: `pooled` maps a label to its pooled
-    summary (`pool`'s dict), all on the same scenes. Per read (the rule, each k both
-    ran, the base policy, the rule minus kinematic), each training's value and the
-    mean, sample standard deviation (n - 1) and range over them, in percentage points;
-    `rule_k` per task of each. Raises ValueError if fewer than two are given or their
-    kinematic per-task success differs (not the same scenes)."""
+def spread_values(pooled: dict[str, dict]) -> dict[str, dict[str, float]]:
+    """read -> training -> its value in percentage points, for the reads every training has
+    (the base policy, each k, the rule, the rule minus kinematic); `pooled` maps a label to
+    its pooled summary (`pool`'s dict). Raises ValueError if fewer than two are given or
+    their kinematic per-task success differs (not the same scenes)."""
     if len(pooled) < 2:
         raise ValueError(f"--spread needs the pooled summaries of two or more trainings, got {len(pooled)}")
     first = next(iter(pooled.values()))
@@ -214,15 +212,26 @@ def spread(pooled: dict[str, dict]) -> dict:
         if p["kinematic"]["per_task"] != first["kinematic"]["per_task"]:
             raise ValueError(f"{label}: its kinematic per-task success differs from the first's; expected "
                              "trainings run on the same scenes")
-    values = {name: [v for v, _, _ in by_prior.values()] for name, (_, by_prior) in spread_points(pooled).items()}
-    values["demodiffusion_rule_minus_kinematic"] = [100 * p["demodiffusion_rule_minus_kinematic"]["difference"]
-                                                    for p in pooled.values()]
+    values = {name: {t: v for t, (v, _, _) in by_prior.items()} for name, (_, by_prior) in spread_points(pooled).items()}
+    values["demodiffusion_rule_minus_kinematic"] = {t: 100 * p["demodiffusion_rule_minus_kinematic"]["difference"]
+                                                    for t, p in pooled.items()}
+    return values
+
+
+def spread(pooled: dict[str, dict]) -> dict:
+    """How far trainings of one recipe spread: `pooled` maps a label to its pooled
+    summary (`pool`'s dict), all on the same scenes. Per read (`spread_values`), each
+    training's value and the mean, sample standard deviation (n - 1) and range over them,
+    in percentage points; `rule_k` per task of each. Raises ValueError as `spread_values`."""
+    values = spread_values(pooled)
+    first = next(iter(pooled.values()))
     out: dict = {"trainings": list(pooled), "kinematic": 100 * first["kinematic"]["success_rate"],
                  "episodes_per_task": first["episodes_per_task"]}
-    for name, v in values.items():
+    for name, by_training in values.items():
+        v = list(by_training.values())
         mean = sum(v) / len(v)
         sd = (sum((x - mean) ** 2 for x in v) / (len(v) - 1)) ** 0.5
-        out[name] = {"points": dict(zip(pooled, v)), "mean": mean, "sd": sd, "range": max(v) - min(v)}
+        out[name] = {"points": by_training, "mean": mean, "sd": sd, "range": max(v) - min(v)}
     out["rule_k"] = {label: p["rule_k"] for label, p in pooled.items()}
     out["rule_k_differs"] = sorted(t for t in first["rule_k"] if len({p["rule_k"][t] for p in pooled.values()}) > 1)
     return out
@@ -243,13 +252,12 @@ def recipe_difference(pooled_a: dict[str, dict], pooled_b: dict[str, dict]) -> d
     if set(pooled_a) & set(pooled_b):
         raise ValueError(f"{', '.join(sorted(set(pooled_a) & set(pooled_b)))}: a training named in both recipes; "
                          "expected each training in one recipe")
-    spread(pooled_a | pooled_b)  # same scenes for every training, or ValueError
+    reads = spread_values(pooled_a | pooled_b)  # the reads both have, and the same scenes for every training
     sa, sb = spread(pooled_a), spread(pooled_b)
     na, nb = len(pooled_a), len(pooled_b)
     df = na + nb - 2
     quantile = float(student_t.ppf(0.975, df))
     out: dict = {"a": sa, "b": sb, "df": df}
-    reads = [r for r in sa if r in sb and isinstance(sa[r], dict) and set(sa[r]) == {"points", "mean", "sd", "range"}]
     for read in reads:
         sd = (((na - 1) * sa[read]["sd"] ** 2 + (nb - 1) * sb[read]["sd"] ** 2) / df) ** 0.5
         half = quantile * sd * (1 / na + 1 / nb) ** 0.5
