@@ -18,7 +18,7 @@ pool    = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) 
 paired  = $(PY) -m bench.compare_results --pool $(addprefix docs/results/,$(1)) --against \
 	$(addprefix docs/results/,$(2)) $(4) $(call keep,docs/results/$(3))
 
-.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds policy-personfamily results results-13 results-14 results-15 results-16 results-16-confirm clean verify-lerobot lock lock-lerobot
+.PHONY: install studio demo test bench policy policy-demonstrator policy-tasktrained policy-tasktrained-ready policy-person levers levers-generalist levers-wide levers-lownoise levers-flow levers-relative policy-retrained-seeds policy-personfamily results results-13 results-14 results-15 results-16 results-16-confirm results-17 clean verify-lerobot lock lock-lerobot
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -272,7 +272,7 @@ EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --chec
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
-		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14 results-15 results-16
+		$(PRIOR_V32) $(PRIOR_WIDE) $(PRIOR_LOWNOISE) $(PRIOR_FLOW) results-13 results-14 results-15 results-16 results-17
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/fidelity-mixed.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_EXPERT) --json $(call keep,docs/results/fidelity-generalist.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_READY) --json \
@@ -579,6 +579,20 @@ results-16-confirm: install $(PF)0.ckpt
 	$(call pool,$(PFC) $(PFC)-2,$(PFC)-pooled.json)
 	$(call pool,fresh-mixed-16 fresh-mixed-16-2,fresh-mixed-16-pooled.json)
 	$(call paired,$(PFC) $(PFC)-2,fresh-mixed-16 fresh-mixed-16-2,$(PFC)-paired.json)
+
+# Amendment 17, the final read: the bundled prior as shipped on four sets no run had used (291000, 301000,
+# 311000, 321000; 64 scenes per task), pooled, with the per-task and rescued / lost figures (about 40 minutes
+# on 2 cores).
+FINAL := fresh-final
+results-17: install
+	for s in 291000: 301000:-2 311000:-3 321000:-4; do \
+		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $${s%%:*} \
+		--out docs/results/$(FINAL)$${s#*:} || exit 1; done
+	$(call pool,$(FINAL) $(FINAL)-2 $(FINAL)-3 $(FINAL)-4,$(FINAL)-pooled.json)
+	$(PY) -m bench.compare_results --plot docs/results/$(FINAL).png docs/results/$(FINAL)-pooled.json --labels bundled \
+		--title "The bundled prior on four unseen sets (291000-321000, 64 scenes per task)"
+	$(PY) -m bench.compare_results --transitions-plot docs/results/$(FINAL)-transitions.png \
+		docs/results/$(FINAL)-pooled.json --title "Scenes rescued and lost against kinematic retargeting (64 per task)"
 
 # LeRobot's own reader and writer against our LeRobotDataset v3.0 export/import
 # (tests/interop/test_lerobot_compat.py). Its environment (lerobot-dataset 0.4.4 + PyPI's
