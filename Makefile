@@ -269,6 +269,8 @@ $(PRIOR_MIXED):
 	git show ee87b3e:demodiffusion_core/data/policy-default.ckpt > $@.tmp && mv $@.tmp $@
 PRIOR_CLIPTOCHUNK := recordings/policy-default-cliptochunk.ckpt
 EVAL := $(VENV)/bin/demodiffusion eval --tasks all --episodes 8 --seeds 2 --checkpoint $(PRIOR_MIXED)
+# The methods of every fresh-set run: kinematic, the base policy and DemoDiffusion at k 0.2 and 0.4.
+ALL_METHODS := --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4
 PINCH_COMMIT := cf9a0d7
 PINCH_TREE := recordings/tree-$(PINCH_COMMIT)
 results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(PRIOR_TASK_READY) $(PRIOR_PERSON) $(PRIOR_DEMONSTRATOR) \
@@ -283,20 +285,20 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.1,0.2,0.4,0.8 \
 		--seed 31000 --out docs/results/protocol-start --plot docs/results/success-vs-k-start.png
 	# (b) fresh seeds, nobody looked at them: the start-spread prior, and the previous generalist beside it.
-	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) $(ALL_METHODS) \
 		--seed 61000 --out docs/results/fresh-start
 	$(EVAL) --checkpoint $(PRIOR_READY) --methods policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 \
 		--out docs/results/fresh-previous
 	# Amendment 2: a second fresh seed set, pooled with the first.
-	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) $(ALL_METHODS) \
 		--seed 71000 --out docs/results/fresh-start-2
 	$(call pool,fresh-start fresh-start-2,fresh-pooled.json)
 	# Amendment 4: the bundled (mixed) generalist on three fresh sets, the experts-only one beside it on 81000.
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 81000 --out docs/results/fresh-mixed-3
-	$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+	$(EVAL) $(ALL_METHODS) --seed 81000 --out docs/results/fresh-mixed-3
+	$(EVAL) --checkpoint $(PRIOR_EXPERT) $(ALL_METHODS) \
 		--seed 81000 --out docs/results/fresh-expert-3
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 61000 --out docs/results/fresh-mixed
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 71000 --out docs/results/fresh-mixed-2
+	$(EVAL) $(ALL_METHODS) --seed 61000 --out docs/results/fresh-mixed
+	$(EVAL) $(ALL_METHODS) --seed 71000 --out docs/results/fresh-mixed-2
 	$(call pool,fresh-mixed fresh-mixed-2 fresh-mixed-3,fresh-mixed-pooled.json)
 	$(call pool,fresh-start fresh-start-2 fresh-expert-3,fresh-expert-pooled.json)
 	$(PY) -m bench.compare_results docs/results/fresh-mixed-3 docs/results/fresh-expert-3 \
@@ -358,12 +360,12 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 		--json $(call keep,docs/results/demo-fidelity-demonstrator.json)
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_DEMONSTRATOR) --demonstrator expert --json \
 		$(call keep,docs/results/demo-fidelity-demonstrator-told-expert.json)
-	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) $(ALL_METHODS) \
 		--seed 91000 --out docs/results/fresh-demonstrator
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 91000 --out docs/results/fresh-mixed-4
-	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 \
+	$(EVAL) $(ALL_METHODS) --seed 91000 --out docs/results/fresh-mixed-4
+	$(EVAL) --checkpoint $(PRIOR_DEMONSTRATOR) $(ALL_METHODS) \
 		--seed 101000 --out docs/results/fresh-demonstrator-2
-	$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed 101000 --out docs/results/fresh-mixed-5
+	$(EVAL) $(ALL_METHODS) --seed 101000 --out docs/results/fresh-mixed-5
 	$(call pool,fresh-demonstrator fresh-demonstrator-2,fresh-demonstrator-pooled.json)
 	$(call pool,fresh-mixed-4 fresh-mixed-5,fresh-mixed-45-pooled.json)
 	$(call paired,fresh-demonstrator fresh-demonstrator-2,fresh-mixed-4 fresh-mixed-5,fresh-demonstrator-paired.json)
@@ -372,12 +374,12 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 		docs/results/fresh-mixed-all-pooled.json --title "bundled prior, 80 fresh scenes per task (seeds 61000-101000)"
 	# Amendment 6: the 32-variant generalist beside the experts-only one on fresh sets 111000 and 121000.
 	for s in "111000 fresh-v32 fresh-expert-6" "121000 fresh-v32-2 fresh-expert-7"; do set -- $$s; \
-		$(EVAL) --checkpoint $(PRIOR_V32) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $(PRIOR_V32) $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$2 || exit 1; \
-		$(EVAL) --checkpoint $(PRIOR_EXPERT) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $(PRIOR_EXPERT) $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$3 || exit 1; done
 	for s in "111000 fresh-wide" "121000 fresh-wide-2"; do set -- $$s; \
-		$(EVAL) --checkpoint $(PRIOR_WIDE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $(PRIOR_WIDE) $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$2 || exit 1; done
 	$(PY) -m bench.demo_fidelity --checkpoint $(PRIOR_V32) --json $(call keep,docs/results/demo-fidelity-v32.json)
 	$(call pool,fresh-v32 fresh-v32-2,fresh-v32-pooled.json)
@@ -387,7 +389,7 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	$(call paired,fresh-wide fresh-wide-2,fresh-expert-6 fresh-expert-7,fresh-wide-paired.json)
 	# Amendment 7: the bundled prior's refinement as the mean of 8 noise draws beside the paper's single draw.
 	for s in "131000 fresh-mixed-6 fresh-draws8" "141000 fresh-mixed-7 fresh-draws8-2"; do set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) $(ALL_METHODS) --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --draws 8 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_MIXED) --draws 8 --json $(call keep,docs/results/fidelity-draws8.json)
@@ -398,7 +400,7 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	# on fresh sets 151000 and 161000 (amendment 8) and 171000 and 181000 (amendment 9, the replication).
 	for s in "151000 fresh-mixed-8 fresh-replan1" "161000 fresh-mixed-8-2 fresh-replan1-2" \
 		"171000 fresh-mixed-9 fresh-replan1-3" "181000 fresh-mixed-9-2 fresh-replan1-4"; do set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) $(ALL_METHODS) --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --open-loop 1 --seed $$1 --out docs/results/$$3 \
 		|| exit 1; done
 	$(PY) -m bench.closed_loop_fidelity --checkpoint $(PRIOR_MIXED) --json $(call keep,docs/results/closed-loop-fidelity.json)
@@ -415,8 +417,8 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	# (NAME, checkpoint, bundled runs): bench fidelity, demo fidelity, both pools and the paired comparison.
 	for s in "191000 fresh-mixed-10 fresh-lownoise $(PRIOR_LOWNOISE)" "201000 fresh-mixed-10-2 fresh-lownoise-2 $(PRIOR_LOWNOISE)" \
 		"211000 fresh-mixed-11 fresh-flow $(PRIOR_FLOW)" "221000 fresh-mixed-11-2 fresh-flow-2 $(PRIOR_FLOW)"; do set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
-		$(EVAL) --checkpoint $$4 --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) $(ALL_METHODS) --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) --checkpoint $$4 $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$3 || exit 1; done
 	for s in "lownoise $(PRIOR_LOWNOISE) fresh-mixed-10" "flow $(PRIOR_FLOW) fresh-mixed-11"; do set -- $$s; R=docs/results; \
 		$(VENV)/bin/demodiffusion bench fidelity --checkpoint $$2 --json > $$R/fidelity-$$1.json.tmp || exit 1; \
@@ -432,9 +434,9 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 	rm -rf $(PINCH_TREE) && git worktree prune && git worktree add --detach $(PINCH_TREE) $(PINCH_COMMIT)
 	for s in "231000 fresh-mixed-12 fresh-banana-pinch-12" "241000 fresh-mixed-12-2 fresh-banana-pinch-12-2"; do \
 		set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) $(ALL_METHODS) --seed $$1 --out docs/results/$$2 || exit 1; \
 		(cd $(PINCH_TREE) && PYTHONPATH=. $(abspath $(PY)) -m app.cli eval --tasks banana_on_plate --episodes 8 \
-		--seeds 2 --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		--seeds 2 $(ALL_METHODS) --seed $$1 \
 		--out $(CURDIR)/docs/results/$$3) || exit 1; done
 	(cd $(PINCH_TREE) && PYTHONPATH=. $(abspath $(PY)) $(CURDIR)/bench/demo_reach.py --tasks banana_on_plate --json) \
 		$(call keep,docs/results/demo-reach-pinch.json)
@@ -462,7 +464,7 @@ results: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT) $(PRIOR_TASK) $(P
 results-13: install $(PRIOR_MIXED) $(PRIOR_READY) $(PRIOR_EXPERT)
 	$(VENV)/bin/demodiffusion policy sampling --checkpoint $(PRIOR_MIXED) --clip-to-chunk on --out $(PRIOR_CLIPTOCHUNK)
 	for s in "251000 fresh-mixed-13 fresh-cliptochunk-13" "261000 fresh-mixed-13-2 fresh-cliptochunk-13-2"; do set -- $$s; \
-		$(EVAL) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 --out docs/results/$$2 || exit 1; \
+		$(EVAL) $(ALL_METHODS) --seed $$1 --out docs/results/$$2 || exit 1; \
 		$(EVAL) --checkpoint $(PRIOR_CLIPTOCHUNK) --methods kinematic,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
 		--out docs/results/$$3 || exit 1; done
 	$(call pool,fresh-mixed-13 fresh-mixed-13-2,fresh-mixed-13-pooled.json)
@@ -482,11 +484,11 @@ BUNDLED := demodiffusion_core/data/policy-default.ckpt
 results-14: install $(PRIOR_RELATIVE) $(PRIOR_RETRAINED)
 	for s in "271000 fresh-mixed-14 fresh-relative fresh-retrained" "281000 fresh-mixed-14-2 fresh-relative-2 fresh-retrained-2"; do \
 		set -- $$s; \
-		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $(BUNDLED) $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$2 || exit 1; \
-		$(EVAL) --checkpoint $(PRIOR_RELATIVE) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $(PRIOR_RELATIVE) $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$3 || exit 1; \
-		$(EVAL) --checkpoint $(PRIOR_RETRAINED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $$1 \
+		$(EVAL) --checkpoint $(PRIOR_RETRAINED) $(ALL_METHODS) --seed $$1 \
 		--out docs/results/$$4 || exit 1; done
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RELATIVE) --json $(call keep,docs/results/fidelity-relative.json)
 	$(VENV)/bin/demodiffusion bench fidelity --checkpoint $(PRIOR_RETRAINED) --json $(call keep,docs/results/fidelity-retrained.json)
@@ -572,9 +574,9 @@ results-16: install $(PRIOR_PERSONFAMILY)
 PFC := fresh-personfamily-confirm
 results-16-confirm: install $(PF)0.ckpt
 	for s in 291000: 301000:-2; do \
-		$(EVAL) --checkpoint $(PF)0.ckpt --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $${s%%:*} \
+		$(EVAL) --checkpoint $(PF)0.ckpt $(ALL_METHODS) --seed $${s%%:*} \
 		--out docs/results/$(PFC)$${s#*:} || exit 1; \
-		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $${s%%:*} \
+		$(EVAL) --checkpoint $(BUNDLED) $(ALL_METHODS) --seed $${s%%:*} \
 		--out docs/results/fresh-mixed-16$${s#*:} || exit 1; done
 	$(call pool,$(PFC) $(PFC)-2,$(PFC)-pooled.json)
 	$(call pool,fresh-mixed-16 fresh-mixed-16-2,fresh-mixed-16-pooled.json)
@@ -586,7 +588,7 @@ results-16-confirm: install $(PF)0.ckpt
 FINAL := fresh-final
 results-17: install
 	for s in 291000: 301000:-2 311000:-3 321000:-4; do \
-		$(EVAL) --checkpoint $(BUNDLED) --methods kinematic,policy,demodiffusion --noise-levels 0.2,0.4 --seed $${s%%:*} \
+		$(EVAL) --checkpoint $(BUNDLED) $(ALL_METHODS) --seed $${s%%:*} \
 		--out docs/results/$(FINAL)$${s#*:} || exit 1; done
 	$(call pool,$(FINAL) $(FINAL)-2 $(FINAL)-3 $(FINAL)-4,$(FINAL)-pooled.json)
 	$(PY) -m bench.compare_results --plot docs/results/$(FINAL).png docs/results/$(FINAL)-pooled.json --labels bundled \
